@@ -1,0 +1,52 @@
+"""Value types shared by the pure core, the daemon, the simulators and the replay tool.
+
+Everything here is a frozen value in the local NED frame about the mission origin
+(north, east, down; metres, seconds). Geodetic coordinates are turned into these by
+:mod:`apfd.geo` at the edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class OwnState:
+    """This vehicle as the controller sees it at one tick (from its own telemetry)."""
+
+    north_m: float
+    east_m: float
+    down_m: float
+    vel_n_m_s: float = 0.0
+    vel_e_m_s: float = 0.0
+    vel_d_m_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class NeighborState:
+    """Another vehicle as known at one tick.
+
+    ``age_s`` is how old the position is at the tick (receive age plus any transit the
+    sender reported); the paper preset ignores it, the safe preset predicts with it.
+    ``kind`` is ``"beacon"`` for a cooperative apfd vehicle, ``"adsb"`` for
+    non-cooperative traffic reported by the autopilot.
+    """
+
+    sender_id: int
+    north_m: float
+    east_m: float
+    down_m: float
+    vel_n_m_s: float
+    vel_e_m_s: float
+    vel_d_m_s: float = 0.0
+    age_s: float = 0.0
+    kind: str = "beacon"
+
+
+@dataclass(frozen=True, slots=True)
+class VelocityCommand:
+    """The NED velocity the daemon sends (offboard / GUIDED velocity setpoint)."""
+
+    north_m_s: float
+    east_m_s: float
+    down_m_s: float
