@@ -1,0 +1,3 @@
+from apfd.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,339 @@
+"""The artificial-potential-field controller (pure).
+
+The paper's method, horizontal only (eq. 1-3), plus a bounded vertical term that holds the
+mission altitude. One call is one control tick: values in, values out, no clock, no I/O.
+
+    command = limit(attraction(eq. 1) + limit(sum of gated repulsions (eq. 2, 3), v_max), v_max)
+
+Presets are parameter sets (:mod:`apfd.presets`), not branches: ``paper`` switches every
+``safe`` feature off, and each feature is one named function here that a flag enables.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from apfd.state import NeighborState, OwnState, VelocityCommand
+
+# Keeps eq. 3 finite when two positions (almost) coincide. Any real distance gives far less;
+# the sum is limited to v_max right after, so this only removes inf/NaN, not behaviour.
+REPULSION_CEILING_M_S = 1.0e6
+# Below this distance two positions count as coinciding: eq. 3 has no direction there.
+COINCIDENT_M = 1.0e-6
+
+
+@dataclass(frozen=True, slots=True)
+class ApfParams:
+    """Controller parameters. Paper symbols keep their paper names."""
+
+    preset: str = "paper"
+    v_max: float = 10.0  # m/s, maximum horizontal speed (eq. 1, 3 and both limits)
+    d0: float = 58.0  # m, full-speed distance (eq. 1)
+    ds: float = 15.0  # m, slow-down distance (eq. 1)
+    alpha: float = 0.04  # 1/m, repulsion scaling (eq. 3): 10 m/s at 25 m
+    time_to_react: float = 15.0  # s, gating horizon (eq. 2)
+    # Vertical hold (not in the paper, which flies at a fixed altitude).
+    altitude_gain_1_s: float = 1.0  # vz = gain * altitude error, then bounded
+    climb_max_m_s: float = 2.5  # ArduCopter PILOT_SPEED_UP
+    descent_max_m_s: float = 1.5  # ArduCopter WPNAV_SPEED_DN
+    # --- safe preset features (all off in `paper`; see apfd.presets) ---
+    tie_break: bool = False  # 1. give way to the right in near head-on encounters
+    tie_break_angle_deg: float = 30.0  # rotate the repulsion this far to the right
+    tie_break_front_deg: float = 90.0  # a neighbour within this bearing of our course is "ahead"
+    tie_break_hold_s: float = 5.0  # hysteresis: a chosen side is kept at least this long
+    closing_gate: bool = False  # 2. gate on max(neighbour speed, closing speed, own speed)
+    min_radius_m: float = 0.0  # 2. always react inside this radius (hovering vehicles)
+    predict: bool = False  # 3. predict each neighbour to now from its beacon age
+    max_predict_s: float = 2.0  # never extrapolate further than this
+    gps_margin_m: float = 0.0  # 3. GPS error radius subtracted from every distance
+    stale_after_s: float = 1.0  # 3. a neighbour older than this is "silent"
+    stale_caution_radius_m: float = 0.0  # 3. a silent neighbour within this: slow down
+    stale_speed_m_s: float = 2.0  # 3. speed cap while a close neighbour is silent
+    accel_limit_m_s2: float = 0.0  # 4. bounded change per tick (0 = off)
+    vertical_margin_m: float = 0.0  # 5. ignore neighbours this far apart in altitude (0 = off)
+    adsb_margin_m: float = 0.0  # 6. extra distance margin for non-cooperative traffic
+    adsb_time_to_react: float = 0.0  # 6. gating horizon for ADS-B traffic (0 = same)
+
+
+@dataclass(frozen=True, slots=True)
+class Target:
+    """The waypoint being flown to, NED about the mission origin."""
+
+    north_m: float
+    east_m: float
+    down_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerMemory:
+    """What the safe preset carries from one tick to the next (the paper needs nothing).
+
+    ``sides`` maps a neighbour id to (side, since_s): +1 = we pass it on our right-hand
+    rule side, kept for ``tie_break_hold_s`` (hysteresis). ``last_command`` feeds the
+    rate limit. ``last_t_s`` is the time of the previous tick.
+    """
+
+    last_t_s: float | None = None
+    last_command: tuple[float, float] = (0.0, 0.0)
+    sides: tuple[tuple[int, int, float], ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class NeighborTerm:
+    """One neighbour's part in a tick's decision (diagnostics)."""
+
+    sender_id: int
+    distance_m: float
+    gated_in: bool
+    repulsion: tuple[float, float]
+    reason: str  # why it was gated in or out
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnostics:
+    """Why the command is what it is."""
+
+    target_distance_m: float
+    attraction: tuple[float, float]
+    repulsion_sum: tuple[float, float]
+    neighbors: tuple[NeighborTerm, ...] = ()
+    repulsion_clipped: bool = False  # the repulsion sum hit v_max
+    command_clipped: bool = False  # attraction + repulsion hit v_max
+    rate_limited: bool = False
+    caution: bool = False  # a close neighbour went silent: speed capped
+
+    @property
+    def avoiding(self) -> bool:
+        return any(t.gated_in for t in self.neighbors)
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    command: VelocityCommand
+    diagnostics: Diagnostics
+    memory: ControllerMemory = field(default_factory=ControllerMemory)
+
+
+def attraction_speed(d: float, v_max: float, d0: float, ds: float) -> float:
+    """Eq. 1, attraction magnitude at distance ``d`` from the waypoint.
+
+    ``v_max`` beyond ``d0``, ``v_max/2`` between ``ds`` and ``d0``. Inside ``ds`` the paper
+    prints ``v_max/(ds - d)``, infinite at ``ds``; read as the text says (the attraction
+    decreases): ``min(v_max/2, v_max/(ds - d))``, which is ``v_max/ds`` at the waypoint.
+    """
+    if d > d0:
+        return v_max
+    if d > ds or ds - d <= 0.0:
+        return v_max / 2.0
+    return min(v_max / 2.0, v_max / (ds - d))
+
+
+def repulsion_speed(d: float, v_max: float, alpha: float) -> float:
+    """Eq. 3, ``v_max / (alpha * d)``, kept finite as d -> 0."""
+    if d * alpha * REPULSION_CEILING_M_S <= v_max:
+        return REPULSION_CEILING_M_S
+    return v_max / (alpha * d)
+
+
+def gated_in(d: float, reaction_speed_m_s: float, time_to_react: float) -> bool:
+    """Eq. 2: act on a neighbour when ``d / r < timeToReact`` (written without dividing)."""
+    return d < time_to_react * reaction_speed_m_s
+
+
+def limit(vec: tuple[float, float], max_norm: float) -> tuple[tuple[float, float], bool]:
+    """Scale ``vec`` down to ``max_norm`` if longer; also says whether it clipped."""
+    norm = math.hypot(vec[0], vec[1])
+    if norm <= max_norm:
+        return vec, False
+    scale = max_norm / norm
+    return (vec[0] * scale, vec[1] * scale), True
+
+
+def _rotate(vec: tuple[float, float], angle_rad: float) -> tuple[float, float]:
+    """Rotate a (north, east) vector clockwise seen from above (towards the right)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    # NED: heading angle grows from north to east, so "right" is +angle.
+    return (vec[0] * c - vec[1] * s, vec[0] * s + vec[1] * c)
+
+
+def _coincident_direction(to_target: tuple[float, float], own_id: int) -> tuple[float, float]:
+    """A defined direction when two positions coincide (eq. 3 gives none).
+
+    Step to the right of the course to the waypoint (the rule of the road); with no course,
+    a direction fixed by the vehicle id, so that two vehicles with different ids part.
+    """
+    tn, te = to_target
+    norm = math.hypot(tn, te)
+    if norm > COINCIDENT_M:
+        return (-te / norm, tn / norm)
+    angle = (own_id * 2.399963229728653) % (2.0 * math.pi)  # golden angle: ids spread out
+    return (math.cos(angle), math.sin(angle))
+
+
+def vertical_speed(own: OwnState, target: Target, params: ApfParams) -> float:
+    """Hold the target altitude: proportional, bounded by climb and descent rates (NED down)."""
+    vd = params.altitude_gain_1_s * (target.down_m - own.down_m)
+    return max(-params.climb_max_m_s, min(params.descent_max_m_s, vd))
+
+
+def _predicted(n: NeighborState, params: ApfParams) -> tuple[float, float]:
+    if not params.predict:
+        return n.north_m, n.east_m
+    lead_s = max(0.0, min(n.age_s, params.max_predict_s))
+    return n.north_m + n.vel_n_m_s * lead_s, n.east_m + n.vel_e_m_s * lead_s
+
+
+def _reaction_speed(own: OwnState, n: NeighborState, rel: tuple[float, float], d: float,
+                    params: ApfParams) -> float:
+    """The speed r of eq. 2: the neighbour's own speed, or (safe) the fastest that matters."""
+    r = math.hypot(n.vel_n_m_s, n.vel_e_m_s)
+    if not params.closing_gate:
+        return r
+    own_speed = math.hypot(own.vel_n_m_s, own.vel_e_m_s)
+    closing = 0.0
+    if d > COINCIDENT_M:
+        # Rate at which the gap shrinks (positive when closing); rel points neighbour -> us.
+        closing = ((n.vel_n_m_s - own.vel_n_m_s) * rel[0] + (n.vel_e_m_s - own.vel_e_m_s) * rel[1]) / d
+    return max(r, closing, own_speed)
+
+
+def _side(memory_sides: dict[int, tuple[int, float]], sender_id: int, want: int, now_s: float,
+          hold_s: float) -> int:
+    """Hysteresis: keep a side once chosen, for at least ``hold_s``."""
+    held = memory_sides.get(sender_id)
+    if held is not None and (held[0] == want or now_s - held[1] < hold_s):
+        return held[0]
+    memory_sides[sender_id] = (want, now_s)
+    return want
+
+
+def compute(
+    own: OwnState,
+    neighbors: tuple[NeighborState, ...] | list[NeighborState],
+    target: Target | None,
+    params: ApfParams,
+    now_s: float = 0.0,
+    memory: ControllerMemory | None = None,
+    own_id: int = 0,
+) -> ControlOutput:
+    """One control tick: the NED velocity to command now, and why.
+
+    ``target=None`` means nothing to fly to: attraction is zero (hover), repulsion still
+    acts. ``now_s`` and ``memory`` only matter for the safe preset's stateful features.
+    """
+    memory = memory or ControllerMemory()
+    v_max = params.v_max
+
+    # Eq. 1: attraction toward the waypoint.
+    if target is None:
+        to_target = (0.0, 0.0)
+        target_distance = 0.0
+        attraction = (0.0, 0.0)
+    else:
+        to_target = (target.north_m - own.north_m, target.east_m - own.east_m)
+        target_distance = math.hypot(*to_target)
+        if target_distance > COINCIDENT_M:
+            speed = attraction_speed(target_distance, v_max, params.d0, params.ds)
+            attraction = (to_target[0] / target_distance * speed, to_target[1] / target_distance * speed)
+        else:
+            attraction = (0.0, 0.0)
+
+    # Eq. 2 and 3: repulsion from each neighbour that is gated in.
+    sides = {sid: (side, since) for sid, side, since in memory.sides}
+    terms: list[NeighborTerm] = []
+    rep_n = rep_e = 0.0
+    caution = False
+    for n in neighbors:
+        if params.vertical_margin_m > 0.0 and abs(n.down_m - own.down_m) > params.vertical_margin_m:
+            terms.append(NeighborTerm(n.sender_id, math.nan, False, (0.0, 0.0), "vertical"))
+            continue
+        pn, pe = _predicted(n, params)
+        rel = (own.north_m - pn, own.east_m - pe)  # neighbour -> us
+        d_true = math.hypot(*rel)
+        margin = params.gps_margin_m + (params.adsb_margin_m if n.kind == "adsb" else 0.0)
+        d = max(d_true - margin, COINCIDENT_M)  # distance with uncertainty taken off
+        ttr = params.adsb_time_to_react if (n.kind == "adsb" and params.adsb_time_to_react > 0) \
+            else params.time_to_react
+        r = _reaction_speed(own, n, rel, d_true, params)
+        if params.stale_caution_radius_m > 0.0 and n.age_s > params.stale_after_s \
+                and d < params.stale_caution_radius_m:
+            caution = True
+        if d < params.min_radius_m:
+            reason = "min_radius"
+        elif gated_in(d, r, ttr):
+            reason = "time_to_react"
+        else:
+            terms.append(NeighborTerm(n.sender_id, d_true, False, (0.0, 0.0), "far"))
+            continue
+        magnitude = repulsion_speed(d, v_max, params.alpha)
+        if d_true > COINCIDENT_M:
+            direction = (rel[0] / d_true, rel[1] / d_true)
+        else:
+            direction = _coincident_direction(to_target, own_id)
+        if params.tie_break:
+            direction = _tie_break(direction, to_target, n, own, sides, now_s, params)
+        rep = (direction[0] * magnitude, direction[1] * magnitude)
+        rep_n += rep[0]
+        rep_e += rep[1]
+        terms.append(NeighborTerm(n.sender_id, d_true, True, rep, reason))
+
+    repulsion, repulsion_clipped = limit((rep_n, rep_e), v_max)
+    total, command_clipped = limit((attraction[0] + repulsion[0], attraction[1] + repulsion[1]), v_max)
+
+    if caution:
+        total, _ = limit(total, params.stale_speed_m_s)
+
+    rate_limited = False
+    if params.accel_limit_m_s2 > 0.0 and memory.last_t_s is not None:
+        dt = max(0.0, now_s - memory.last_t_s)
+        step, rate_limited = limit((total[0] - memory.last_command[0], total[1] - memory.last_command[1]),
+                                   params.accel_limit_m_s2 * dt)
+        total = (memory.last_command[0] + step[0], memory.last_command[1] + step[1])
+
+    vd = vertical_speed(own, target, params) if target is not None else 0.0
+    live = {t.sender_id for t in terms}
+    new_memory = replace(
+        memory,
+        last_t_s=now_s,
+        last_command=total,
+        sides=tuple((sid, side, since) for sid, (side, since) in sorted(sides.items()) if sid in live),
+    )
+    diag = Diagnostics(
+        target_distance_m=target_distance,
+        attraction=attraction,
+        repulsion_sum=repulsion,
+        neighbors=tuple(terms),
+        repulsion_clipped=repulsion_clipped,
+        command_clipped=command_clipped,
+        rate_limited=rate_limited,
+        caution=caution,
+    )
+    return ControlOutput(VelocityCommand(total[0], total[1], vd), diag, new_memory)
+
+
+def _tie_break(direction: tuple[float, float], to_target: tuple[float, float], n: NeighborState,
+               own: OwnState, sides: dict[int, tuple[int, float]], now_s: float,
+               params: ApfParams) -> tuple[float, float]:
+    """Safe preset, feature 1: rotate the repulsion of a neighbour ahead to our right.
+
+    In a near head-on the repulsion points straight back along our course and only cancels
+    the attraction (the paper's stand-off 25 m apart). Rotated to our right, it makes each
+    vehicle step to its own right, so they pass left side to left side; with every vehicle
+    doing the same, a crowd circulates one way round instead of jamming. A neighbour counts
+    as ahead within ``tie_break_front_deg`` of our course; once chosen, the side is held for
+    ``tie_break_hold_s`` so it never flips back and forth.
+    """
+    course = to_target if math.hypot(*to_target) > COINCIDENT_M else (own.vel_n_m_s, own.vel_e_m_s)
+    course_norm = math.hypot(*course)
+    want = 0
+    if course_norm > COINCIDENT_M:
+        to_n = (-direction[0], -direction[1])
+        cos_bearing = (course[0] * to_n[0] + course[1] * to_n[1]) / course_norm
+        if cos_bearing > math.cos(math.radians(params.tie_break_front_deg)):
+            want = 1
+    side = _side(sides, n.sender_id, want, now_s, params.tie_break_hold_s)
+    if side == 0:
+        return direction
+    # A negative angle turns the (backward-pointing) repulsion toward our right-hand side.
+    return _rotate(direction, -math.radians(params.tie_break_angle_deg))

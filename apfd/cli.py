@@ -1,0 +1,74 @@
+"""The `apfd` command: validate a config, or run the daemon.
+
+Exit codes: 0 success (mission done, or stopped by SIGTERM/SIGINT), 1 the daemon failed
+(it left the vehicle holding), 2 bad configuration or a refused start (key, log dir).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from apfd import config as config_mod
+
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="apfd", description=__doc__.splitlines()[0])
+    p.add_argument("--config", metavar="FILE", help="YAML config (see configs/)")
+    p.add_argument("--set", metavar="KEY.PATH=VALUE", action="append", default=[],
+                   help="override one config value (validated like the file); repeatable")
+    p.add_argument("--check", action="store_true", help="validate the config and exit (0 ok, 2 errors)")
+    p.add_argument("--sitl", action="store_true",
+                   help="defaults for ArduPilot SITL: listen on UDP 14550+10*N, id N+1, beacons on loopback")
+    p.add_argument("--instance", type=int, default=0, metavar="N", help="SITL instance (with --sitl)")
+    p.add_argument("--shadow", action="store_true", help="compute and log every command, send none")
+    p.add_argument("--passive", action="store_true", help="only beacon; never command the vehicle")
+    return p
+
+
+def sitl_overrides(instance: int) -> tuple[str, ...]:
+    """Config values that match `sim_vehicle.py -I N` (see docs/sitl.md)."""
+    return (
+        f"vehicle.connection=udpin://0.0.0.0:{14550 + 10 * instance}",
+        f"vehicle.id={instance + 1}",
+        "vehicle.connect_timeout_s=120",
+        "beacon.address=127.255.255.255",
+        "safety.arm_timeout_s=180",  # SITL's EKF needs 35-40 s before it accepts arming
+    )
+
+
+def load_config(args: argparse.Namespace) -> config_mod.Config:
+    overrides: tuple[str, ...] = ()
+    if args.sitl:
+        overrides += sitl_overrides(args.instance)
+    if args.shadow:
+        overrides += ("safety.mode=shadow",)
+    if args.passive:
+        overrides += ("safety.mode=passive",)
+    overrides += tuple(args.set)
+    if args.config:
+        return config_mod.load(args.config, overrides)
+    if args.sitl:
+        return config_mod.from_dict({"beacon": {"require_key": False}}, "<--sitl defaults>", overrides)
+    raise config_mod.ConfigError(["no config: give --config FILE (or --sitl for SITL defaults)"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.shadow and args.passive:
+        print("apfd: --shadow and --passive exclude each other", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        cfg = load_config(args)
+    except config_mod.ConfigError as exc:
+        for problem in exc.problems:
+            print(f"apfd: config error: {problem}", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.check:
+        print(f"{cfg.source}: ok")
+        return EXIT_OK
+    from apfd import daemon  # imported late: --check must not need MAVSDK
+
+    return daemon.run(cfg)
