@@ -1,0 +1,193 @@
+"""The neighbour table: the latest beacon per sender, with replay and flood protection.
+
+Pure in the sense that matters: it never reads a clock, a socket or a file. Every time is
+an argument (``rx_time_s``: the receiver's monotonic clock in seconds; ``rx_clock_us``:
+the receiver's reading of the clock senders stamp beacons with, only for the optional
+freshness window), so the same inputs always give the same verdicts, and the replay tool
+and the simulator can drive it exactly.
+
+Why a mutable object and not a new table per packet: under a flood of 20 000 packets/s a
+persistent (copy-on-write) table would copy up to ``max_senders`` entries for every packet;
+updating one dict slot in place costs about a microsecond. The object stays easy to reason
+about because it is a plain state machine: ``offer`` and ``expire`` are the only mutators,
+each is deterministic in its arguments, and readers get immutable snapshots.
+
+Public API
+----------
+``Verdict``
+    :class:`enum.StrEnum` returned by ``offer``: ``ACCEPTED`` or a rejection reason,
+    ``OWN_ID`` (our own beacon echoed back), ``STALE_SEQ`` (same epoch, sequence not newer
+    than the last accepted: a duplicate, a reordered or a replayed packet), ``OLD_EPOCH``
+    (epoch lower than the known one: a replay from before the sender's restart),
+    ``TABLE_FULL`` (a new sender while ``max_senders`` fresh senders are tracked),
+    ``TOO_OLD`` (freshness window exceeded; only when ``max_age_s`` is set).
+``NeighborTable(own_id, *, timeout_s=3.0, max_senders=64, max_age_s=None)``
+    ``offer(beacon, rx_time_s, *, rx_clock_us=None) -> Verdict``;
+    ``expire(now_s) -> list[int]`` (ids dropped, ascending);
+    ``snapshot(now_s) -> tuple[tuple[Beacon, float], ...]`` ((beacon, age_s) by sender id);
+    ``get(sender_id) -> tuple[Beacon, float] | None`` ((beacon, rx_time_s));
+    ``counters`` (read-only mapping: every ``Verdict`` value plus ``"expired"`` and
+    ``"evicted"``, all present from the start); ``len()`` and ``in``.
+
+Rules
+-----
+- Within one epoch a sender's ``seq`` must strictly increase. A higher epoch means the
+  sender restarted: it is accepted and its sequence window starts over. A lower epoch is
+  rejected. (Epoch wrap-around at 65 536 restarts is not handled.)
+- A sender is forgotten once ``now_s - rx_time_s > timeout_s`` when ``expire`` runs; its
+  sequence window goes with it. Replays of a forgotten sender's old beacons are then caught
+  only by the freshness window (``max_age_s``), which is why it exists; it is off by default
+  because it needs the vehicles' clocks to agree within the window.
+- When the table is full, a known sender still updates; a new one is rejected
+  (``TABLE_FULL``) unless the least recently heard entry is already past ``timeout_s``, in
+  which case that entry is evicted (counted as ``"evicted"``, not returned by ``expire``)
+  and the new sender takes its place. A fresh entry is never pushed out by a newcomer.
+  With authentication off, a flood of spoofed ids can still fill the table: run with keys.
+- ``rx_time_s`` should be non-decreasing (a monotonic clock). If it is not, nothing breaks;
+  only the choice of eviction candidate (least recently *updated*) may be imperfect.
+- ``snapshot`` reports what is held, including entries past the timeout if ``expire`` has
+  not run yet: call ``expire(now_s)`` first on every tick.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import OrderedDict
+from collections.abc import Mapping
+from types import MappingProxyType
+
+from apfd.beacon import Beacon
+
+__all__ = ["Verdict", "NeighborTable", "COUNTER_NAMES"]
+
+
+class Verdict(enum.StrEnum):
+    """Outcome of ``NeighborTable.offer``; the value is the counter name."""
+
+    ACCEPTED = "accepted"
+    OWN_ID = "own_id"
+    STALE_SEQ = "stale_seq"
+    OLD_EPOCH = "old_epoch"
+    TABLE_FULL = "table_full"
+    TOO_OLD = "too_old"
+
+
+COUNTER_NAMES: tuple[str, ...] = (*(v.value for v in Verdict), "expired", "evicted")
+
+# Module-level aliases: the hot path avoids enum attribute lookups.
+_ACCEPTED = Verdict.ACCEPTED
+_OWN_ID = Verdict.OWN_ID
+_STALE_SEQ = Verdict.STALE_SEQ
+_OLD_EPOCH = Verdict.OLD_EPOCH
+_TABLE_FULL = Verdict.TABLE_FULL
+_TOO_OLD = Verdict.TOO_OLD
+
+
+class NeighborTable:
+    """Latest beacon per sender with its local receive time. See the module docstring."""
+
+    __slots__ = ("own_id", "timeout_s", "max_senders", "max_age_s", "_max_age_us", "_entries", "_counts")
+
+    def __init__(
+        self,
+        own_id: int | None,
+        *,
+        timeout_s: float = 3.0,
+        max_senders: int = 64,
+        max_age_s: float | None = None,
+    ) -> None:
+        if own_id is not None and (type(own_id) is not int or not 0 <= own_id <= 0xFFFF):
+            raise ValueError(f"own_id must be None or an integer 0..65535, got {own_id!r}")
+        if not (isinstance(timeout_s, (int, float)) and math.isfinite(timeout_s) and timeout_s > 0):
+            raise ValueError(f"timeout_s must be a positive number, got {timeout_s!r}")
+        if type(max_senders) is not int or max_senders < 1:
+            raise ValueError(f"max_senders must be an integer >= 1, got {max_senders!r}")
+        if max_age_s is not None and not (
+            isinstance(max_age_s, (int, float)) and math.isfinite(max_age_s) and max_age_s > 0
+        ):
+            raise ValueError(f"max_age_s must be None or a positive number, got {max_age_s!r}")
+        self.own_id = own_id
+        self.timeout_s = float(timeout_s)
+        self.max_senders = max_senders
+        self.max_age_s = None if max_age_s is None else float(max_age_s)
+        self._max_age_us = None if max_age_s is None else round(max_age_s * 1_000_000)
+        # Ordered least recently updated first, so the eviction candidate is O(1).
+        self._entries: OrderedDict[int, tuple[Beacon, float]] = OrderedDict()
+        self._counts: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
+
+    @property
+    def counters(self) -> Mapping[str, int]:
+        """Live read-only view: counter name -> count (see ``COUNTER_NAMES``)."""
+        return MappingProxyType(self._counts)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __contains__(self, sender_id: object) -> bool:
+        return sender_id in self._entries
+
+    def get(self, sender_id: int) -> tuple[Beacon, float] | None:
+        """``(beacon, rx_time_s)`` of the latest accepted beacon from this sender, or None."""
+        return self._entries.get(sender_id)
+
+    def offer(self, beacon: Beacon, rx_time_s: float, *, rx_clock_us: int | None = None) -> Verdict:
+        """Consider one decoded, authenticated beacon received at ``rx_time_s``.
+
+        ``rx_clock_us`` is required when ``max_age_s`` is set: the receiver's reading, at
+        reception, of the clock that senders put in ``timestamp_us``.
+        """
+        counts = self._counts
+        sender = beacon.sender_id
+        if sender == self.own_id:
+            counts["own_id"] += 1
+            return _OWN_ID
+        if self._max_age_us is not None:
+            if rx_clock_us is None:
+                raise ValueError("max_age_s is set: offer() needs rx_clock_us")
+            if rx_clock_us - beacon.timestamp_us > self._max_age_us:
+                counts["too_old"] += 1
+                return _TOO_OLD
+        entries = self._entries
+        known = entries.get(sender)
+        if known is not None:
+            last = known[0]
+            if beacon.epoch < last.epoch:
+                counts["old_epoch"] += 1
+                return _OLD_EPOCH
+            if beacon.epoch == last.epoch and beacon.seq <= last.seq:
+                counts["stale_seq"] += 1
+                return _STALE_SEQ
+            entries[sender] = (beacon, rx_time_s)
+            entries.move_to_end(sender)
+        else:
+            if len(entries) >= self.max_senders:
+                oldest_id = next(iter(entries))
+                if entries[oldest_id][1] < rx_time_s - self.timeout_s:  # same test as expire()
+                    del entries[oldest_id]
+                    counts["evicted"] += 1
+                else:
+                    counts["table_full"] += 1
+                    return _TABLE_FULL
+            entries[sender] = (beacon, rx_time_s)
+        counts["accepted"] += 1
+        return _ACCEPTED
+
+    def expire(self, now_s: float) -> list[int]:
+        """Forget every sender not heard for more than ``timeout_s``; their ids, ascending."""
+        limit = now_s - self.timeout_s
+        gone = [sid for sid, (_, rx) in self._entries.items() if rx < limit]
+        for sid in gone:
+            del self._entries[sid]
+        self._counts["expired"] += len(gone)
+        gone.sort()
+        return gone
+
+    def snapshot(self, now_s: float) -> tuple[tuple[Beacon, float], ...]:
+        """``(beacon, age_s)`` for every tracked sender, sorted by sender id.
+
+        ``age_s = now_s - rx_time_s`` (never negative). Call ``expire(now_s)`` first.
+        """
+        return tuple(
+            (b, max(0.0, now_s - rx)) for _, (b, rx) in sorted(self._entries.items(), key=lambda kv: kv[0])
+        )
