@@ -95,6 +95,8 @@ class MissionConfig:
     exit_after_landing: bool = opt(True)
     arrival_radius_m: float = opt(1.0, positive, "a number > 0")
     waypoints: tuple[WaypointConfig, ...] = opt(())
+    # Several vehicles start their missions together (the simulators' stack engine).
+    start_time_unix_s: float | None = opt(None, positive, "a Unix time in seconds, or null")
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,7 @@ class ApfConfig:
     alpha: float | None = opt(None, positive, "a number > 0 (1/m)")
     time_to_react: float | None = opt(None, non_negative, "a number >= 0 (s)")
     overrides: dict[str, Any] = opt({}, doc="any other controller parameter by name")
+    avoid: bool = opt(True, doc="false: fly the route ignoring others (still beacon); reference runs")
 
     def params(self) -> ApfParams:
         """The controller parameters: the preset, then every value set here."""
@@ -119,6 +122,8 @@ class ApfConfig:
 class BeaconConfig:
     rate_hz: float = opt(5.0, lambda v: 0.2 <= v <= 50, "a number 0.2..50")
     port: int = opt(47800, lambda v: 1 <= v <= 65535, "a UDP port 1..65535")
+    # Send to another port than we listen on: only for a network-fault relay in the simulator.
+    send_port: int | None = opt(None, lambda v: 1 <= v <= 65535, "a UDP port 1..65535, or null")
     # 127.255.255.255 keeps demo and tests on loopback; a field config names the LAN
     # broadcast address or a multicast group (see README, "Beacons on a LAN").
     address: str = opt("127.255.255.255", expect="an IPv4 address")
@@ -132,6 +137,8 @@ class BeaconConfig:
     max_neighbors: int = opt(256, lambda v: 1 <= v <= 4096, "an integer 1..4096")
     freshness_s: float = opt(0.0, non_negative, "a number >= 0 (s, 0 = off)")
     epoch_file: str | None = opt(None, doc="boot counter for replay protection")
+    # Fault injection: shifts our beacon timestamps, as a wrong clock would (stack tests).
+    clock_offset_s: float = opt(0.0, lambda v: abs(v) <= 3600, "a number of seconds within ±3600")
 
 
 @dataclass(frozen=True)
@@ -151,6 +158,7 @@ class SafetyConfig:
                     "one of normal, shadow (compute and log, send nothing), passive (beacon only)")
     resume_after_link_loss: bool = opt(False)
     resume_after_pilot: bool = opt(False, doc="take control again when the pilot selects GUIDED")
+    resume_after_gps: bool = opt(False, doc="resume the mission when the GPS fix returns")
     on_restart: str = opt("hold", lambda v: v in ("hold", "resume"), "one of hold, resume")
     watchdog_s: float = opt(1.0, lambda v: 0.1 <= v <= 5, "a number 0.1..5 (s)")
     telemetry_timeout_s: float = opt(1.0, positive, "a number > 0 (s)")

@@ -1,0 +1,116 @@
+"""The flight log: one JSONL file per run, every tick's inputs and outputs, every state change.
+
+Each record is one line, written and flushed as a whole; the file is fsync'd at least every
+``fsync_interval_s`` so that a SIGKILL or a power cut loses at most that much and leaves at
+worst one torn last line, which :func:`read` skips. Files rotate at ``max_bytes`` and only
+the newest ``keep_files`` are kept, so the SD card never fills.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+SCHEMA = 1
+
+
+class LogDirError(OSError):
+    """The log directory cannot be created or written."""
+
+
+def check_dir(path: str | Path) -> Path:
+    """Create the log dir if needed and prove it is writable; a clear error otherwise."""
+    d = Path(path)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f".apfd-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise LogDirError(f"log.dir {str(d)!r} is not writable: {exc.strerror or exc}") from None
+    return d
+
+
+class FlightLog:
+    """Appends records; the daemon calls :meth:`write` from the loop, never blocking long."""
+
+    def __init__(self, directory: str | Path, stem: str, max_bytes: int = 50_000_000,
+                 keep_files: int = 20, fsync_interval_s: float = 1.0,
+                 clock=time.monotonic) -> None:
+        self.dir = check_dir(directory)
+        self.stem = stem
+        self.max_bytes = max_bytes
+        self.keep_files = keep_files
+        self.fsync_interval_s = fsync_interval_s
+        self._clock = clock
+        self._part = 0
+        self._file = None
+        self._bytes = 0
+        self._last_sync = clock()
+        self.records = 0
+        self._open_next()
+
+    @property
+    def path(self) -> Path:
+        return self._path
+
+    def _open_next(self) -> None:
+        if self._file is not None:
+            self._sync()
+            self._file.close()
+        suffix = "" if self._part == 0 else f".{self._part}"
+        self._path = self.dir / f"{self.stem}{suffix}.jsonl"
+        self._file = open(self._path, "a", encoding="utf-8", buffering=1 << 16)
+        self._bytes = self._path.stat().st_size
+        self._part += 1
+        self._prune()
+
+    def _prune(self) -> None:
+        files = sorted(self.dir.glob("*.jsonl"), key=lambda p: p.stat().st_mtime)
+        for old in files[: max(0, len(files) - self.keep_files)]:
+            if old != self._path:
+                try:
+                    old.unlink()
+                except OSError:
+                    pass
+
+    def write(self, kind: str, record: dict[str, Any]) -> None:
+        line = json.dumps({"kind": kind, **record}, separators=(",", ":"), allow_nan=True) + "\n"
+        if self._bytes + len(line) > self.max_bytes and self._bytes > 0:
+            self._open_next()
+        self._file.write(line)
+        self._file.flush()  # into the kernel every record: survives a SIGKILL
+        self._bytes += len(line)
+        self.records += 1
+        now = self._clock()
+        if now - self._last_sync >= self.fsync_interval_s:
+            self._sync()
+
+    def _sync(self) -> None:
+        self._file.flush()
+        try:
+            os.fsync(self._file.fileno())  # onto the card: survives a power cut
+        except OSError:
+            pass
+        self._last_sync = self._clock()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._sync()
+            self._file.close()
+            self._file = None
+
+
+def read(path: str | Path) -> Iterator[dict[str, Any]]:
+    """Records of one log file; a torn (incomplete) last line is skipped, never an error."""
+    with open(path, "rb") as f:
+        for raw in f:
+            if not raw.endswith(b"\n"):
+                return  # torn last line from a kill or power cut
+            try:
+                yield json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                continue  # a line garbled by a crash mid-write; the rest is still good

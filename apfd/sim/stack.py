@@ -1,0 +1,272 @@
+"""The full-stack engine: real fake-autopilot processes, real `apfd` daemons, real MAVSDK,
+real MAVLink and real beacons over UDP loopback, in real time.
+
+For each vehicle of a scenario it starts ``apfd-fakeap`` (the ArduCopter stand-in, which
+writes its *true* position to a JSONL file) and an ``apfd`` daemon with a config written
+for it. All daemons take off, wait for one common start time, fly, land and exit. The
+reference (avoidance off) group runs at the same time on its own beacon port, so one
+real-time run gives both. Network faults (loss, delay, duplication, reordering) are
+applied by a relay that sits between the daemons' beacon send and receive ports.
+
+Everything stays on 127.0.0.0/8: beacons go to 127.255.255.255, MAVLink to 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import random
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+from apfd.geo import GeoOrigin
+
+LOOPBACK_BROADCAST = "127.255.255.255"
+TAKEOFF_ALLOWANCE_S = 40.0  # connect + EKF delay + arm + climb to 10 m, before the common start
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class VehicleSpec:
+    """One vehicle of a stack run, in the scenario's NED frame about ``origin``."""
+
+    id: int
+    start_ne: tuple[float, float]
+    waypoints_ne: list[tuple[float, float]]
+    avoid: bool = True
+    apf: dict[str, Any] = field(default_factory=dict)  # config `apf:` section values
+    gps_error_m: float = 0.0
+
+
+@dataclass
+class StackPlan:
+    name: str
+    origin: tuple[float, float, float]  # lat, lon, AMSL alt of the scenario origin
+    altitude_m: float
+    vehicles: list[VehicleSpec]
+    beacon_loss: float = 0.0
+    beacon_delay_s: float = 0.0
+    beacon_duplicate: float = 0.0
+    beacon_reorder: float = 0.0
+    clock_offset_s: float = 0.0  # ± per vehicle, alternating
+    with_reference: bool = True
+    timeout_s: float = 600.0
+
+
+@dataclass
+class StackRun:
+    """What one group of vehicles did: truth tracks and how each daemon ended."""
+
+    truth: dict[int, list[dict]]  # vehicle id -> truth samples (t_s wall time, NED about origin)
+    start_time_unix_s: float
+    exit_codes: dict[int, int | None]
+    logs: dict[int, Path]
+    flight_logs: dict[int, list[Path]]
+
+
+@dataclass
+class StackResult:
+    run: StackRun
+    reference: StackRun | None
+    out_dir: Path
+
+
+class BeaconRelay(asyncio.DatagramProtocol):
+    """Forwards beacons from the send port to the listen port, with faults, on loopback."""
+
+    def __init__(self, listen_port: int, loss: float, delay_s: float, duplicate: float,
+                 reorder: float, seed: int) -> None:
+        self.listen_port = listen_port
+        self.loss, self.delay_s, self.duplicate, self.reorder = loss, delay_s, duplicate, reorder
+        self.rng = random.Random(seed)
+        self.out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.out.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        self.counts = {"in": 0, "dropped": 0, "duplicated": 0, "reordered": 0}
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.counts["in"] += 1
+        if self.rng.random() < self.loss:
+            self.counts["dropped"] += 1
+            return
+        copies = 2 if self.rng.random() < self.duplicate else 1
+        self.counts["duplicated"] += copies - 1
+        loop = asyncio.get_running_loop()
+        for _ in range(copies):
+            delay = self.delay_s
+            if self.rng.random() < self.reorder:  # held back past the next beacon or two
+                delay += self.rng.uniform(0.2, 0.5)
+                self.counts["reordered"] += 1
+            loop.call_later(delay, self._send, data)
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self.out.sendto(data, (LOOPBACK_BROADCAST, self.listen_port))
+        except OSError:
+            pass
+
+
+def _daemon_config(spec: VehicleSpec, plan: StackPlan, mav_port: int,
+                   beacon_port: int, send_port: int | None, start_time: float, run_dir: Path,
+                   key_file: Path) -> dict:
+    origin = GeoOrigin(*plan.origin)
+    waypoints = []
+    for n, e in spec.waypoints_ne:
+        lat, lon, _ = origin.to_geodetic(n, e, 0.0)
+        waypoints.append({"lat": lat, "lon": lon})
+    return {
+        "vehicle": {"id": spec.id, "connection": f"udpin://127.0.0.1:{mav_port}", "connect_timeout_s": 30},
+        "mission": {"altitude_m": plan.altitude_m, "takeoff": True, "land_at_end": True,
+                    "exit_after_landing": True, "start_time_unix_s": start_time, "waypoints": waypoints},
+        "apf": {**spec.apf, "avoid": spec.avoid},
+        "beacon": {"port": beacon_port, "send_port": send_port, "address": LOOPBACK_BROADCAST,
+                   "key_file": str(key_file), "epoch_file": str(run_dir / f"epoch-{spec.id}")},
+        "log": {"dir": str(run_dir / f"flightlogs-{spec.id}"), "format": "json"},
+        "safety": {"arm_timeout_s": 30},
+    }
+
+
+def _spawn(cmd: list[str], log_path: Path) -> subprocess.Popen:
+    log = open(log_path, "wb")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+def _stop(procs: list[subprocess.Popen], grace_s: float = 10.0) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
+
+
+def _read_truth(path: Path, origin: GeoOrigin) -> list[dict]:
+    samples = []
+    if not path.exists():
+        return samples
+    for raw in path.read_text().splitlines():
+        try:
+            rec = json.loads(raw)
+        except json.JSONDecodeError:
+            continue  # torn last line of a killed process
+        n, e, d = origin.to_ned(rec["lat"], rec["lon"], rec["alt_m"])
+        samples.append({**rec, "north_m": n, "east_m": e, "down_m": d})
+    return samples
+
+
+async def _run_group(plan: StackPlan, specs: list[VehicleSpec], run_dir: Path, start_time: float,
+                     seed: int, progress: Callable[[str], None]) -> tuple[list, dict, BeaconRelay | None]:
+    """Start one group's processes; returns (processes, per-vehicle paths, relay)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    key_file = run_dir / "swarm.key"
+    key_file.write_text(secrets.token_hex(32) + "\n")
+    key_file.chmod(0o600)
+    origin = GeoOrigin(*plan.origin)
+    beacon_port = free_udp_port()
+    faulty = any((plan.beacon_loss, plan.beacon_delay_s, plan.beacon_duplicate, plan.beacon_reorder))
+    relay = None
+    send_port = None
+    if faulty:
+        send_port = free_udp_port()
+        loop = asyncio.get_running_loop()
+        relay = BeaconRelay(beacon_port, plan.beacon_loss, plan.beacon_delay_s, plan.beacon_duplicate,
+                            plan.beacon_reorder, seed)
+        await loop.create_datagram_endpoint(lambda: relay, local_addr=("127.0.0.1", send_port))
+    procs: list[subprocess.Popen] = []
+    paths: dict[int, dict[str, Path]] = {}
+    for i, spec in enumerate(specs):
+        mav_port = free_udp_port()
+        lat, lon, alt = origin.to_geodetic(spec.start_ne[0], spec.start_ne[1], 0.0)
+        truth = run_dir / f"truth-{spec.id}.jsonl"
+        ap_cmd = [sys.executable, "-m", "apfd.sim.fakeap", "--sysid", str(spec.id + 1),
+                  "--out", f"127.0.0.1:{mav_port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},0",
+                  "--truth", str(truth), "--ekf-delay-s", "2", "--seed", str(seed * 1000 + spec.id)]
+        if spec.gps_error_m > 0:
+            ap_cmd += ["--gps-error-m", str(spec.gps_error_m)]
+        cfg = _daemon_config(spec, plan, mav_port, beacon_port, send_port, start_time,
+                             run_dir, key_file)
+        cfg_path = run_dir / f"apfd-{spec.id}.yaml"
+        cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+        env_offset = plan.clock_offset_s * (1 if i % 2 == 0 else -1)
+        procs.append(_spawn(ap_cmd, run_dir / f"fakeap-{spec.id}.log"))
+        daemon_cmd = [sys.executable, "-m", "apfd", "--config", str(cfg_path)]
+        if env_offset:
+            daemon_cmd += ["--set", f"beacon.clock_offset_s={env_offset}"]
+        procs.append(_spawn(daemon_cmd, run_dir / f"apfd-{spec.id}.log"))
+        paths[spec.id] = {"truth": truth, "log": run_dir / f"apfd-{spec.id}.log",
+                          "flightlogs": run_dir / f"flightlogs-{spec.id}"}
+    progress(f"{run_dir.name}: started {len(specs)} fake autopilots and {len(specs)} daemons")
+    return procs, paths, relay
+
+
+def _collect(plan: StackPlan, procs: list[subprocess.Popen], paths: dict, start_time: float) -> StackRun:
+    origin = GeoOrigin(*plan.origin)
+    daemons = procs[1::2]
+    return StackRun(
+        truth={vid: _read_truth(p["truth"], origin) for vid, p in paths.items()},
+        start_time_unix_s=start_time,
+        exit_codes={vid: d.returncode for vid, d in zip(paths, daemons)},
+        logs={vid: p["log"] for vid, p in paths.items()},
+        flight_logs={vid: sorted(p["flightlogs"].glob("*.jsonl")) for vid, p in paths.items()},
+    )
+
+
+async def run_async(plan: StackPlan, seed: int = 0, out_dir: Path | None = None,
+                    progress: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> StackResult:
+    out_dir = Path(out_dir or tempfile.mkdtemp(prefix=f"apfd-stack-{plan.name}-"))
+    start_time = time.time() + TAKEOFF_ALLOWANCE_S
+    groups = {"avoid": plan.vehicles}
+    if plan.with_reference:
+        groups["reference"] = [VehicleSpec(v.id, v.start_ne, v.waypoints_ne, False, v.apf, v.gps_error_m)
+                               for v in plan.vehicles]
+    started = {}
+    all_procs: list[subprocess.Popen] = []
+    try:
+        for name, specs in groups.items():
+            procs, paths, relay = await _run_group(plan, specs, out_dir / name, start_time, seed, progress)
+            started[name] = (procs, paths, relay)
+            all_procs += procs
+        deadline = time.monotonic() + plan.timeout_s
+        daemons = [p for procs, _, _ in started.values() for p in procs[1::2]]
+        last_report = 0.0
+        while any(d.poll() is None for d in daemons):
+            if time.monotonic() > deadline:
+                progress(f"timeout after {plan.timeout_s:.0f} s: stopping")
+                break
+            now = time.time()
+            if now - last_report >= 10.0:
+                last_report = now
+                flying = sum(d.poll() is None for d in daemons)
+                phase = f"start in {start_time - now:.0f} s" if now < start_time else f"t+{now - start_time:.0f} s"
+                progress(f"  {phase}: {flying}/{len(daemons)} daemons running")
+            await asyncio.sleep(0.5)
+    finally:
+        _stop([p for procs, _, _ in started.values() for p in procs[1::2]])  # daemons first: they hold
+        _stop([p for procs, _, _ in started.values() for p in procs[0::2]])
+    runs = {name: _collect(plan, procs, paths, start_time) for name, (procs, paths, _) in started.items()}
+    return StackResult(runs["avoid"], runs.get("reference"), out_dir)
+
+
+def run(plan: StackPlan, seed: int = 0, out_dir: Path | None = None,
+        progress: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> StackResult:
+    return asyncio.run(run_async(plan, seed, out_dir, progress))

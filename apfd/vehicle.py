@@ -1,0 +1,307 @@
+"""The vehicle edge: a small ``Vehicle`` interface and its MAVSDK 4 (native binding) adapter.
+
+The daemon only talks to :class:`Vehicle`. :class:`MavsdkVehicle` keeps a latest-value
+telemetry cache fed by MAVSDK subscriptions (MAVSDK's queues are unbounded, so a slow
+consumer must never sit on them), requests stream rates (ArduPilot streams nothing until
+asked, and again after every reconnect), and turns flight-mode changes into a pilot
+override signal. See docs (and the team's MAVSDK note) for the ArduPilot specifics.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from apfd import logsetup
+from apfd.state import VelocityCommand
+
+log = logsetup.get("apfd.vehicle")
+
+
+class VehicleError(RuntimeError):
+    """A command the autopilot refused or never acknowledged."""
+
+
+@dataclass
+class AdsbTraffic:
+    icao: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # AMSL
+    heading_deg: float
+    horizontal_speed_m_s: float
+    vertical_speed_m_s: float  # up positive, as ADSB_VEHICLE
+    rx_s: float
+
+
+@dataclass
+class Telemetry:
+    """Latest values and when each arrived (monotonic seconds; 0 = never)."""
+
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+    abs_alt_m: float = math.nan
+    rel_alt_m: float = math.nan
+    position_s: float = 0.0
+    vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity_s: float = 0.0
+    heading_deg: float = 0.0
+    armed: bool = False
+    armed_s: float = 0.0
+    flight_mode: str = "UNKNOWN"
+    flight_mode_s: float = 0.0
+    gps_fix: int = 0
+    satellites: int = 0
+    gps_s: float = 0.0
+    in_air: bool = False
+    in_air_s: float = 0.0
+    global_position_ok: bool = False
+    home_position_ok: bool = False
+    armable: bool = False
+    health_s: float = 0.0
+    home: tuple[float, float, float] | None = None  # lat, lon, AMSL alt
+    connected: bool = False
+    adsb: dict[int, AdsbTraffic] = field(default_factory=dict)
+    status_text: str = ""
+
+    def position_age_s(self, now_s: float) -> float:
+        return math.inf if self.position_s == 0.0 else now_s - self.position_s
+
+
+class Vehicle(Protocol):
+    telemetry: Telemetry
+
+    async def connect(self, url: str, timeout_s: float) -> None: ...
+    async def request_streams(self) -> None: ...
+    async def arm(self, timeout_s: float) -> None: ...
+    async def takeoff(self, altitude_m: float, timeout_s: float) -> None: ...
+    async def start_offboard(self, cmd: VelocityCommand) -> None: ...
+    async def send_velocity(self, cmd: VelocityCommand) -> None: ...
+    async def stop_offboard(self) -> None: ...
+    async def hold(self) -> None: ...
+    async def land(self) -> None: ...
+    def stop_stream_now(self) -> None: ...  # thread-safe, for the watchdog
+    async def close(self) -> None: ...
+
+
+# ArduCopter modes as MAVSDK names them (see the MAVSDK note): GUIDED shows as OFFBOARD.
+OFFBOARD_MODES = frozenset({"OFFBOARD"})
+
+
+class MavsdkVehicle:
+    """MAVSDK 4.x (``mavsdk.asyncio``) adapter. One instance per daemon."""
+
+    STREAM_RATES_HZ = {"position": 10.0, "velocity_ned": 10.0, "gps_info": 2.0, "health": 2.0,
+                       "in_air": 2.0, "home": 1.0}
+
+    def __init__(self, system_id: int = 255, component_id: int = 190) -> None:
+        self.telemetry = Telemetry()
+        self._system_id = system_id
+        self._component_id = component_id
+        self._mavsdk = None
+        self._system = None
+        self._telemetry_plugin = None
+        self._action = None
+        self._offboard = None
+        self._transponder = None
+        self._tasks: list[asyncio.Task] = []
+        self._link_changed = asyncio.Event()
+        self._offboard_active = False
+
+    # --- connection ---------------------------------------------------------------
+    async def connect(self, url: str, timeout_s: float) -> None:
+        from mavsdk.asyncio import Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+        from mavsdk.asyncio.plugins.transponder import TransponderAsync
+
+        # SYSID_MYGCS defaults to 255 on ArduPilot: its GCS failsafe watches that id.
+        cfg = Configuration.create_manual(self._system_id, self._component_id, True)
+        self._mavsdk = Mavsdk(cfg)
+        await self._mavsdk.add_any_connection(url)
+        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise VehicleError(f"no autopilot heard on {url} within {timeout_s:g} s")
+        self._system = system
+        self._telemetry_plugin = TelemetryAsync(system)
+        self._action = ActionAsync(system)
+        self._offboard = OffboardAsync(system)
+        self._transponder = TransponderAsync(system)
+        self.telemetry.connected = await system.is_connected()
+        self._start_subscriptions()
+
+    def _start_subscriptions(self) -> None:
+        t = self._telemetry_plugin
+        tel = self.telemetry
+        now = time.monotonic
+
+        def on_position(p) -> None:
+            tel.lat_deg, tel.lon_deg = p.latitude_deg, p.longitude_deg
+            tel.abs_alt_m, tel.rel_alt_m = p.absolute_altitude_m, p.relative_altitude_m
+            tel.position_s = now()
+
+        def on_velocity(v) -> None:
+            tel.vel_ned_m_s = (v.north_m_s, v.east_m_s, v.down_m_s)
+            tel.velocity_s = now()
+
+        def on_heading(h) -> None:
+            tel.heading_deg = h.heading_deg
+
+        def on_armed(a) -> None:
+            tel.armed, tel.armed_s = bool(a), now()
+
+        def on_mode(m) -> None:
+            tel.flight_mode, tel.flight_mode_s = _enum_name(m), now()
+
+        def on_gps(g) -> None:
+            tel.gps_fix, tel.satellites, tel.gps_s = int(g.fix_type), int(g.num_satellites), now()
+
+        def on_in_air(a) -> None:
+            tel.in_air, tel.in_air_s = bool(a), now()
+
+        def on_health(h) -> None:
+            tel.global_position_ok = bool(h.is_global_position_ok)
+            tel.home_position_ok = bool(h.is_home_position_ok)
+            tel.armable = bool(h.is_armable)
+            tel.health_s = now()
+
+        def on_home(h) -> None:
+            tel.home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
+
+        def on_status(s) -> None:
+            tel.status_text = str(s.text)
+
+        def on_adsb(a) -> None:
+            tel.adsb[int(a.icao_address)] = AdsbTraffic(
+                int(a.icao_address), a.latitude_deg, a.longitude_deg, a.absolute_altitude_m,
+                a.heading_deg, a.horizontal_velocity_m_s, a.vertical_velocity_m_s, now())
+
+        def on_connected(c) -> None:
+            tel.connected = bool(c)
+            self._link_changed.set()
+
+        feeds = [
+            (t.subscribe_position, on_position), (t.subscribe_velocity_ned, on_velocity),
+            (t.subscribe_heading, on_heading), (t.subscribe_armed, on_armed),
+            (t.subscribe_flight_mode, on_mode), (t.subscribe_gps_info, on_gps),
+            (t.subscribe_in_air, on_in_air), (t.subscribe_health, on_health),
+            (t.subscribe_home, on_home), (t.subscribe_status_text, on_status),
+            (self._transponder.subscribe_transponder, on_adsb),
+            (self._system.is_connected_state, on_connected),
+        ]
+        for subscribe, handler in feeds:
+            self._tasks.append(asyncio.create_task(_pump(subscribe, handler), name=f"mavsdk:{handler.__name__}"))
+
+    async def request_streams(self) -> None:
+        """Ask for every stream we use; ArduPilot sends nothing else (again after a reboot)."""
+        t = self._telemetry_plugin
+        for name, rate in self.STREAM_RATES_HZ.items():
+            try:
+                await getattr(t, f"set_rate_{name}")(rate)
+            except Exception as exc:  # an autopilot that does not ACK: keep going, say so
+                log.warning("stream_rate_refused", stream=name, error=str(exc))
+        with contextlib.suppress(Exception):
+            await self._transponder.set_rate_transponder(2.0)
+        with contextlib.suppress(Exception):
+            home = await asyncio.wait_for(t.home(), 3.0)  # subscribe_home only fires on change
+            self.telemetry.home = (home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
+
+    async def wait_link_change(self, timeout_s: float) -> None:
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(self._link_changed.wait(), timeout_s)
+        self._link_changed.clear()
+
+    # --- commands -----------------------------------------------------------------
+    async def arm(self, timeout_s: float) -> None:
+        """Arm, retrying while the autopilot refuses (SITL's EKF needs ~40 s for GPS)."""
+        from mavsdk.plugins.action import ActionError
+
+        deadline = time.monotonic() + timeout_s
+        attempt = 0
+        while True:
+            attempt += 1
+            try:
+                await self._action.arm()
+                return
+            except ActionError as exc:
+                if time.monotonic() > deadline:
+                    raise VehicleError(f"arming refused for {timeout_s:g} s: {exc} "
+                                       f"({self.telemetry.status_text or 'no STATUSTEXT'})") from None
+                log.info("arm_refused_retrying", attempt=attempt, reason=self.telemetry.status_text)
+                await asyncio.sleep(1.0)
+
+    async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
+        await self._action.set_takeoff_altitude(altitude_m)
+        await self._action.takeoff()  # on ArduPilot this switches to GUIDED itself
+        deadline = time.monotonic() + timeout_s
+        while self.telemetry.rel_alt_m < 0.95 * altitude_m:
+            if time.monotonic() > deadline:
+                raise VehicleError(f"takeoff: {self.telemetry.rel_alt_m:.1f} m after {timeout_s:g} s, "
+                                   f"wanted {altitude_m:g} m")
+            if self.telemetry.flight_mode not in ("OFFBOARD", "TAKEOFF", "UNKNOWN"):
+                raise VehicleError(f"takeoff interrupted: mode {self.telemetry.flight_mode}")
+            await asyncio.sleep(0.1)
+
+    async def start_offboard(self, cmd: VelocityCommand) -> None:
+        await self.send_velocity(cmd)  # a setpoint before start(), as MAVSDK requires
+        await self._offboard.start()
+        self._offboard_active = True
+
+    async def send_velocity(self, cmd: VelocityCommand) -> None:
+        from mavsdk.plugins.offboard import VelocityNedYaw
+
+        # Yaw is obeyed: pass the current heading, or the vehicle turns north.
+        await self._offboard.set_velocity_ned(
+            VelocityNedYaw(cmd.north_m_s, cmd.east_m_s, cmd.down_m_s, self.telemetry.heading_deg))
+
+    async def stop_offboard(self) -> None:
+        """Stop MAVSDK's setpoint stream (on ArduCopter this also switches to BRAKE)."""
+        self._offboard_active = False
+        await self._offboard.stop()
+
+    def stop_stream_now(self) -> None:
+        """From any thread, even while the event loop is stuck: end the setpoint stream."""
+        if self._offboard is not None:
+            self._offboard._plugin.stop()  # the synchronous native call, not the executor
+        self._offboard_active = False
+
+    async def hold(self) -> None:
+        await self._action.hold()
+
+    async def land(self) -> None:
+        await self._action.land()
+
+    async def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(BaseException):
+                await task
+        self._tasks.clear()
+        if self._mavsdk is not None:
+            mav, self._mavsdk = self._mavsdk, None
+            # destroy() can block if a call still waits for an ACK: bounded, off the loop.
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(asyncio.get_running_loop().run_in_executor(None, mav.destroy), 5.0)
+
+
+async def _pump(subscribe, handler) -> None:
+    """Feed one MAVSDK subscription into the cache; a failing stream is logged and retried."""
+    while True:
+        try:
+            async for value in subscribe():
+                handler(value)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            log.warning("subscription_failed", stream=handler.__name__, error=str(exc))
+        await asyncio.sleep(1.0)
+
+
+def _enum_name(value) -> str:
+    return getattr(value, "name", str(value))
