@@ -110,6 +110,8 @@ def test_restart_policy(unit: Unit, service: dict[str, list[str]]) -> None:
     assert int(unit["Unit"]["StartLimitBurst"][-1]) >= 1
     assert seconds(one(service, "TimeoutStopSec")) > 0
     assert one(service, "KillMode") in ("mixed", "control-group")
+    # A cold GPS start may take minutes before READY=1: no start timeout (see the unit).
+    assert one(service, "TimeoutStartSec") == "infinity"
 
 
 def test_dedicated_user_in_dialout(service: dict[str, list[str]]) -> None:
