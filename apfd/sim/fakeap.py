@@ -1,0 +1,406 @@
+"""apfd-fakeap: a fake ArduCopter that speaks MAVLink 2 over UDP, one process per vehicle.
+
+It flies the shared model (:mod:`apfd.sim.model`) and talks like ArduCopter SITL behind
+MAVProxy, so that MAVSDK 4.x (and ``apfd``) cannot tell the difference for what apfd does.
+The protocol brain is :mod:`apfd.sim.fakeap_autopilot` (sans I/O); this module is the
+socket loop, the CLI, the truth file and the control socket.
+
+Usage
+-----
+::
+
+    apfd-fakeap --out 127.0.0.1:14550 --sysid 1 [--home LAT,LON,ALT[,YAW]]
+                [--start-north M --start-east M] [--gps-error-m R] [--seed N]
+                [--ekf-delay-s S] [--gps-fix-delay-s S] [--rate-hz 50]
+                [--initial-mode STABILIZE] [--ekf-failsafe-s S]
+                [--truth FILE] [--control PORT] [--bind HOST:PORT]
+    apfd-fakeap --sitl [--instance N]          # SITL's ports, ids and start-up delays
+
+``--out HOST:PORT`` (also ``udpout:HOST:PORT`` / ``udp:HOST:PORT``): where MAVLink goes, like
+SITL's ``--serial0 udpclient:`` or MAVProxy's ``--out``; the GCS listens there
+(MAVSDK ``udpin://0.0.0.0:PORT``). Replies also go to any address that sends us MAVLink.
+``--bind`` is the fake's own socket (default ``127.0.0.1:0``).
+``--home`` is the mission origin and SITL-style home (AMSL metres, yaw in degrees, default
+SITL's CMAC ``-35.363261,149.165230,584,353``); the vehicle starts ``--start-north`` /
+``--start-east`` metres from it on the ground, so several vehicles can share one origin.
+``--sitl`` sets, unless given explicitly: ``--out 127.0.0.1:14550+10·N``, ``--sysid N+1``,
+``--ekf-delay-s 35``, ``--gps-fix-delay-s 4`` (GLOBAL_POSITION_INT lat/lon read 0 until
+the fix). All personalities start in STABILIZE, as ArduCopter does.
+
+On start it prints one JSON line on stdout and flushes it::
+
+    {"event": "ready", "sysid": 1, "mavlink": ["127.0.0.1", 40123],
+     "out": ["127.0.0.1", 14550], "control_port": 40124, "pid": 1234}
+
+SIGTERM / SIGINT end it cleanly (exit 0); bad arguments exit 2.
+
+What it speaks (ArduCopter-like)
+--------------------------------
+* HEARTBEAT at 1 Hz from component 1: type 2, autopilot 3, base_mode custom-mode bit (+128
+  when armed), custom_mode = the ArduCopter mode number.
+* Nothing else until asked: SET_MESSAGE_INTERVAL (interval µs; -1 stops; 0 = 1 Hz; capped
+  at 50 Hz) or REQUEST_MESSAGE (once) for SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT, ATTITUDE,
+  ATTITUDE_QUATERNION, LOCAL_POSITION_NED (about where the vehicle started, the EKF origin),
+  GLOBAL_POSITION_INT, GPS_GLOBAL_ORIGIN, VFR_HUD, BATTERY_STATUS, AUTOPILOT_VERSION,
+  HOME_POSITION, EXTENDED_SYS_STATE and ADSB_VEHICLE; other ids get MAV_RESULT_FAILED.
+  Home exists once the position estimate is ready and moves to where the vehicle arms;
+  HOME_POSITION is also sent by itself when that happens (MAVSDK's ``subscribe_home`` only
+  fires on change).
+* SYS_STATUS: sensors present/enabled; GPS healthy with a fix; AHRS and the pre-arm bit
+  0x10000000 healthy only once the position estimate is ready.
+* COMMAND_LONG / COMMAND_INT, acknowledged to the sender: ARM_DISARM (refused with
+  STATUSTEXT "PreArm: Need 3D Fix" / "PreArm: Need Position Estimate" until
+  ``--ekf-delay-s`` after boot; force with param2 21196; disarm in flight refused),
+  DO_SET_MODE (param2 = mode; GUIDED, LOITER, RTL, BRAKE, POSHOLD need the position
+  estimate), NAV_TAKEOFF (param7 m, GUIDED and armed), NAV_LAND, NAV_RETURN_TO_LAUNCH,
+  SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, GET_HOME_POSITION,
+  REQUEST_AUTOPILOT_CAPABILITIES, PREFLIGHT_REBOOT_SHUTDOWN (disarmed only); anything else
+  MAV_RESULT_UNSUPPORTED. SET_MODE is honoured too; TIMESYNC answered.
+* SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, LOCAL_OFFSET_NED, BODY_* rotated by yaw) and
+  SET_POSITION_TARGET_GLOBAL_INT, velocity (+ optional yaw) type masks such as 0x09C7: fed
+  to the model in GUIDED, dropped after GUID_TIMEOUT (3 s). Position targets are counted and
+  ignored (not modelled).
+
+Fault injection and truth: the control socket
+---------------------------------------------
+``--control PORT`` binds UDP ``127.0.0.1:PORT`` (0 = any free port, printed in the ready
+line). One JSON object per datagram, one JSON reply to the sender:
+``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``; an ``"id"`` in the request is
+echoed. Commands:
+
+``{"cmd": "set_mode", "mode": 5}``  (number or name)
+    a pilot mode change, as from the RC: shows in the next HEARTBEAT.
+``{"cmd": "link_silence", "seconds": 5}``
+    send nothing and drop all input for N s; the vehicle flies on (its setpoint times out).
+``{"cmd": "gps_loss", "seconds": N}``  (0 ends it)
+    GPS_RAW_INT fix_type 1 and 0 satellites, SYS_STATUS GPS/AHRS/pre-arm unhealthy, no
+    arming, no entry into position modes; the reported position drifts at 0.5 m/s in a
+    random direction until the fix returns. With ``--ekf-failsafe-s S`` > 0 a vehicle in a
+    position mode switches to LAND after S s without GPS (ArduCopter's EKF failsafe).
+``{"cmd": "gps_degrade", "error_m": X}``
+    set the GPS error radius (0 = perfect); the wander continues scaled.
+``{"cmd": "reboot"}``
+    the autopilot process restarts: 2 s of silence, then time_boot_ms restarts and every
+    stream is off again (must be re-requested). On the ground it comes back disarmed, in
+    its initial mode, with the EKF delay and home to do again. In the air the vehicle cannot
+    vanish, so the choice here is: it comes back still armed and flying, in BRAKE holding
+    position, with its position estimate and home kept, and the old setpoint dropped.
+``{"cmd": "adsb", "icao": 123, "north_m": .., "east_m": .., "alt_m": .., "vn": .., "ve": ..}``
+    add or update a non-cooperative ADS-B vehicle (``alt_m`` AMSL, or ``down_m`` instead;
+    optional ``vd``, ``callsign``, ``emitter_type``, ``squawk``). It flies a constant
+    velocity. ADSB_VEHICLE messages (one per vehicle) are sent only at the rate asked for
+    message id 246 by SET_MESSAGE_INTERVAL (as ArduPilot forwards at SRx_ADSB, default 0),
+    e.g. MAVSDK ``transponder.set_rate_transponder(2)``.
+``{"cmd": "adsb_remove", "icao": 123}``  (or ``"all"``)
+``{"cmd": "truth"}``  ->  ``{"ok": true, "truth": {<a truth line>}}``
+``{"cmd": "status"}``  ->  mode, mode_name, armed, landed, position_ok, gps_fix, gps_lost,
+    gps_error_m, silent, streams ({name: Hz}), adsb (icaos), counters.
+``{"cmd": "shutdown"}``  exit cleanly.
+
+:class:`apfd.sim.control.FakeApControl` is the client.
+
+Truth file
+----------
+``--truth FILE`` writes the TRUE state (not the GPS one) at 10 Hz, one JSON object per
+line, line-buffered (a reader sees whole lines)::
+
+    {"t_s": 1718000000.123, "sysid": 1, "north_m": 12.3, "east_m": -4.0, "down_m": -10.0,
+     "lat": -35.36, "lon": 149.16, "alt_m": 594.0, "vn": 9.9, "ve": 0.0, "vd": 0.0,
+     "mode": 4, "armed": true, "landed": false}
+
+``t_s`` is Unix wall time (compare files from several vehicles by it); NED is about
+``--home``; ``alt_m`` is AMSL; ``mode`` is the ArduCopter number. Truth is written during
+link silence and reboots too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import select
+import signal
+import socket
+import sys
+import time
+from typing import Any, Sequence, TextIO
+
+from apfd.sim.fakeap_autopilot import FakeApConfig, FakeAutopilot
+from apfd.sim.model import Mode
+
+log = logging.getLogger("apfd.fakeap")
+
+SITL_HOME = (-35.363261, 149.165230, 584.0, 353.0)
+SITL_BASE_PORT = 14550
+SITL_EKF_DELAY_S = 35.0
+SITL_GPS_FIX_DELAY_S = 4.0
+TRUTH_HZ = 10.0
+MAX_PEERS = 8
+PEER_EXPIRY_S = 30.0
+MAX_DATAGRAMS_PER_WAKE = 256  # bound work per wake-up under a flood
+
+
+def parse_hostport(text: str, what: str) -> tuple[str, int]:
+    """``HOST:PORT`` (optionally ``udpout:``, ``udp:``, ``udpin:`` or ``udp://``-prefixed)."""
+    t = text.strip()
+    for prefix in ("udpout://", "udpin://", "udp://", "udpout:", "udpin:", "udp:"):
+        if t.startswith(prefix):
+            t = t[len(prefix) :]
+            break
+    host, sep, port_s = t.rpartition(":")
+    if not sep or not port_s.isdigit() or not 0 <= int(port_s) <= 65535:
+        raise argparse.ArgumentTypeError(f"{what} must be HOST:PORT, got {text!r}")
+    return host or "127.0.0.1", int(port_s)
+
+
+def parse_home(text: str) -> tuple[float, float, float, float]:
+    try:
+        parts = [float(x) for x in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (3, 4) or not (-90 <= parts[0] <= 90 and -180 <= parts[1] <= 180):
+        raise argparse.ArgumentTypeError(f"--home must be LAT,LON,ALT[,YAW], got {text!r}")
+    return parts[0], parts[1], parts[2], parts[3] if len(parts) == 4 else 0.0
+
+
+def parse_mode(text: str) -> int:
+    try:
+        return Mode(int(text)).value if text.isdigit() else Mode[text.upper()].value
+    except (KeyError, ValueError):
+        raise argparse.ArgumentTypeError(f"unknown ArduCopter mode {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="apfd-fakeap",
+        description="A fake ArduCopter (MAVLink 2 over UDP) flying apfd's multirotor model.",
+    )
+    p.add_argument("--sitl", action="store_true", help="ArduPilot SITL personality")
+    p.add_argument("--instance", type=int, default=0, help="SITL instance N (with --sitl)")
+    p.add_argument("--sysid", type=int, default=None, help="MAVLink system id (1; SITL: N+1)")
+    p.add_argument("--out", type=lambda s: parse_hostport(s, "--out"), default=None,
+                   help="where to send MAVLink, HOST:PORT (127.0.0.1:14550; SITL: 14550+10N)")
+    p.add_argument("--bind", type=lambda s: parse_hostport(s, "--bind"),
+                   default=("127.0.0.1", 0), help="own UDP socket (127.0.0.1:0)")
+    p.add_argument("--home", type=parse_home, default=SITL_HOME,
+                   help="origin and home LAT,LON,ALT_AMSL[,YAW_DEG] (SITL's CMAC)")
+    p.add_argument("--start-north", type=float, default=0.0, help="start, m north of home")
+    p.add_argument("--start-east", type=float, default=0.0, help="start, m east of home")
+    p.add_argument("--gps-error-m", type=float, default=0.0, help="GPS error radius (0)")
+    p.add_argument("--seed", type=int, default=None, help="seed for the GPS error (sysid)")
+    p.add_argument("--ekf-delay-s", type=float, default=None,
+                   help="boot to position estimate ready, s (2; SITL 35)")
+    p.add_argument("--gps-fix-delay-s", type=float, default=None,
+                   help="boot to first GPS fix, s (0; SITL 4)")
+    p.add_argument("--ekf-failsafe-s", type=float, default=0.0,
+                   help="LAND after this long without GPS in a position mode (0 = never)")
+    p.add_argument("--rate-hz", type=float, default=50.0, help="physics rate (50)")
+    p.add_argument("--initial-mode", type=parse_mode, default=Mode.STABILIZE.value,
+                   help="mode at boot (STABILIZE)")
+    p.add_argument("--truth", default=None, help="write the true state here at 10 Hz (JSONL)")
+    p.add_argument("--control", type=int, default=None,
+                   help="control/truth UDP port on 127.0.0.1 (0 = any free port)")
+    p.add_argument("--log-level", default="WARNING", help="stderr log level (WARNING)")
+    return p  # fmt: skip
+
+
+def config_from_args(args: argparse.Namespace) -> tuple[FakeApConfig, tuple[str, int]]:
+    """Resolve personality defaults; raises ValueError with a message for bad values."""
+    if args.instance < 0 or args.instance > 99:
+        raise ValueError("--instance must be 0..99")
+    sitl = args.sitl
+    sysid = args.sysid if args.sysid is not None else (args.instance + 1 if sitl else 1)
+    if not 1 <= sysid <= 255:
+        raise ValueError(f"--sysid must be 1..255, got {sysid}")
+    out = args.out or ("127.0.0.1", SITL_BASE_PORT + (10 * args.instance if sitl else 0))
+    ekf = args.ekf_delay_s if args.ekf_delay_s is not None else (SITL_EKF_DELAY_S if sitl else 2.0)
+    fix = args.gps_fix_delay_s
+    if fix is None:
+        fix = SITL_GPS_FIX_DELAY_S if sitl else 0.0
+    for name, value in (("--ekf-delay-s", ekf), ("--gps-fix-delay-s", fix),
+                        ("--gps-error-m", args.gps_error_m),
+                        ("--ekf-failsafe-s", args.ekf_failsafe_s)):  # fmt: skip
+        if not value >= 0.0:
+            raise ValueError(f"{name} must be >= 0, got {value}")
+    if not 1.0 <= args.rate_hz <= 1000.0:
+        raise ValueError(f"--rate-hz must be 1..1000, got {args.rate_hz}")
+    lat, lon, alt, yaw = args.home
+    cfg = FakeApConfig(
+        sysid=sysid,
+        origin_lat_deg=lat,
+        origin_lon_deg=lon,
+        origin_alt_m=alt,
+        start_yaw_deg=yaw,
+        start_north_m=args.start_north,
+        start_east_m=args.start_east,
+        gps_error_m=args.gps_error_m,
+        seed=args.seed if args.seed is not None else sysid,
+        ekf_delay_s=ekf,
+        gps_fix_delay_s=fix,
+        rate_hz=args.rate_hz,
+        initial_mode=args.initial_mode,
+        ekf_failsafe_s=args.ekf_failsafe_s,
+    )
+    return cfg, out
+
+
+class FakeApProcess:
+    """The single-threaded loop: one select() on the MAVLink and control sockets, woken at the
+    physics rate. Owns the sockets, the truth file and the peer list."""
+
+    def __init__(
+        self,
+        cfg: FakeApConfig,
+        out: tuple[str, int],
+        bind: tuple[str, int],
+        control_port: int | None,
+        truth_path: str | None,
+    ) -> None:
+        self.cfg = cfg
+        self.out = out
+        now = time.monotonic()
+        self.ap = FakeAutopilot(cfg, now, unix_offset_s=time.time() - now)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(bind)
+        self.sock.setblocking(False)
+        self.ctl: socket.socket | None = None
+        if control_port is not None:
+            self.ctl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.ctl.bind(("127.0.0.1", control_port))
+            self.ctl.setblocking(False)
+        self.truth: TextIO | None = open(truth_path, "w", buffering=1) if truth_path else None
+        # Peers we send to: the --out address always, plus whoever talks to us (last seen).
+        self.peers: dict[tuple[str, int], float] = {}
+        self.send_errors = 0
+        self.stop = False
+
+    def ready_line(self) -> dict[str, Any]:
+        host, port = self.sock.getsockname()
+        return {
+            "event": "ready",
+            "sysid": self.cfg.sysid,
+            "mavlink": [host, port],
+            "out": list(self.out),
+            "control_port": self.ctl.getsockname()[1] if self.ctl else None,
+            "pid": os.getpid(),
+        }
+
+    def send(self, packets: list[bytes], now: float) -> None:
+        if not packets:
+            return
+        for addr, seen in list(self.peers.items()):
+            if now - seen > PEER_EXPIRY_S:
+                del self.peers[addr]
+        targets = [self.out, *[a for a in self.peers if a != self.out]]
+        for pkt in packets:
+            for addr in targets:
+                try:
+                    self.sock.sendto(pkt, addr)
+                except OSError:  # nobody listening yet (ICMP refused), buffer full: UDP drops
+                    self.send_errors += 1
+
+    def _drain_mavlink(self, now: float) -> None:
+        for _ in range(MAX_DATAGRAMS_PER_WAKE):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ECONNREFUSED reported for an earlier send
+                continue
+            if self.ap.is_silent(now):
+                self.ap.receive(data, now)  # counted and dropped
+                continue
+            if addr in self.peers or len(self.peers) < MAX_PEERS:
+                self.peers[addr] = now
+            self.send(self.ap.receive(data, now), now)
+
+    def _drain_control(self, now: float) -> None:
+        assert self.ctl is not None
+        for _ in range(MAX_DATAGRAMS_PER_WAKE):
+            try:
+                data, addr = self.ctl.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                continue
+            try:
+                req = json.loads(data.decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                self.ap.counters["control_errors"] += 1
+                reply: dict[str, Any] = {"ok": False, "error": f"bad JSON: {exc}"}
+            else:
+                # Physics first, so that "truth" answers with the state as of now.
+                self.ap.advance_physics(now)
+                reply = self.ap.control(req, now)
+            try:
+                self.ctl.sendto(json.dumps(reply).encode(), addr)
+            except OSError:
+                self.send_errors += 1
+            if self.ap.shutdown_requested:
+                self.stop = True
+
+    def run(self) -> int:
+        period = 1.0 / self.cfg.rate_hz
+        truth_period = 1.0 / TRUTH_HZ
+        next_tick = time.monotonic()
+        next_truth = next_tick
+        socks: list[socket.socket] = [self.sock] + ([self.ctl] if self.ctl else [])
+        while not self.stop:
+            timeout = max(0.0, next_tick - time.monotonic())
+            try:
+                readable, _, _ = select.select(socks, [], [], timeout)
+            except InterruptedError:
+                readable = []
+            now = time.monotonic()
+            if self.sock in readable:
+                self._drain_mavlink(now)
+            if self.ctl is not None and self.ctl in readable:
+                self._drain_control(now)
+            if now >= next_tick:
+                self.send(self.ap.tick(now), now)
+                next_tick += period
+                if next_tick < now:  # fell behind (suspended): skip, do not burst
+                    next_tick = now + period
+                if self.truth is not None and now >= next_truth:
+                    self.truth.write(json.dumps(self.ap.truth(now)) + "\n")
+                    next_truth += truth_period
+                    if next_truth < now:
+                        next_truth = now + truth_period
+        return 0
+
+    def close(self) -> None:
+        self.sock.close()
+        if self.ctl is not None:
+            self.ctl.close()
+        if self.truth is not None:
+            self.truth.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``apfd-fakeap`` / ``python -m apfd.sim.fakeap``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="fakeap %(levelname)s %(message)s")  # fmt: skip
+    try:
+        cfg, out = config_from_args(args)
+        proc = FakeApProcess(cfg, out, args.bind, args.control, args.truth)
+    except (ValueError, OSError) as exc:
+        parser.exit(2, f"apfd-fakeap: error: {exc}\n")
+
+    def on_signal(signum: int, frame: Any) -> None:
+        proc.stop = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    print(json.dumps(proc.ready_line()), flush=True)
+    log.info("sysid %d sending to %s:%d", cfg.sysid, *out)
+    try:
+        return proc.run()
+    finally:
+        proc.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
