@@ -247,7 +247,7 @@ class Daemon:
                                             "previous": previous.value, "event": event.value})
         if target in COMMANDING:
             self._commanding_since = self.state_since_s
-        elif ACTIONS[target] in ("release", "stop_stream", "hold", "land"):
+        elif ACTIONS[target] in ("release", "hold", "land"):
             # Stop feeding setpoints right away, before any await: the tick checks the state.
             self._commanding_since = None
         if self._action_task is not None and not self._action_task.done():
@@ -273,13 +273,10 @@ class Daemon:
                 with contextlib.suppress(Exception):
                     await self.vehicle.stop_offboard()
                 await self.vehicle.land()
-            elif action == "stop_stream":
-                # Link lost: end MAVSDK's setpoint stream so that no stale velocity reaches
-                # the vehicle when the link returns (the ACK will fail; that is expected).
-                with contextlib.suppress(Exception):
-                    await asyncio.get_running_loop().run_in_executor(None, self.vehicle.stop_stream_now)
-            elif action == "release":
-                pass  # the pilot has the vehicle: we stopped sending; never touch the mode
+            elif action in ("release", "stop_stream"):
+                # The pilot has the vehicle, or the link is gone: end MAVSDK's setpoint
+                # stream so no stale velocity reaches it; never touch the mode.
+                self.vehicle.release_stream()
         except asyncio.CancelledError:
             raise
         except Exception as exc:

@@ -95,8 +95,8 @@ ACTIONS: dict[State, str] = {
     S.HOLDING: "hold",  # stop offboard streaming, BRAKE/LOITER
     S.LANDING: "land",
     S.LANDED: "none",
-    S.PILOT: "release",  # stop streaming at once, never touch the mode
-    S.LINK_LOST: "stop_stream",  # end MAVSDK's setpoint stream, no mode change
+    S.PILOT: "release",  # end the setpoint stream at once, never touch the mode
+    S.LINK_LOST: "release",
     S.FAILSAFE: "hold",
     S.PASSIVE: "none",
     S.STOPPED: "hold_if_commanding",

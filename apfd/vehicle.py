@@ -84,6 +84,7 @@ class Vehicle(Protocol):
     async def stop_offboard(self) -> None: ...
     async def hold(self) -> None: ...
     async def land(self) -> None: ...
+    def release_stream(self) -> None: ...  # end the setpoint stream, no mode change
     def stop_stream_now(self) -> None: ...  # thread-safe, for the watchdog
     async def close(self) -> None: ...
 
@@ -120,6 +121,7 @@ class MavsdkVehicle:
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
         from mavsdk.asyncio.plugins.transponder import TransponderAsync
 
+        _route_mavsdk_log()
         # SYSID_MYGCS defaults to 255 on ArduPilot: its GCS failsafe watches that id.
         cfg = Configuration.create_manual(self._system_id, self._component_id, True)
         self._mavsdk = Mavsdk(cfg)
@@ -238,12 +240,15 @@ class MavsdkVehicle:
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
         await self._action.set_takeoff_altitude(altitude_m)
         await self._action.takeoff()  # on ArduPilot this switches to GUIDED itself
-        deadline = time.monotonic() + timeout_s
+        sent_s = time.monotonic()
+        deadline = sent_s + timeout_s
         while self.telemetry.rel_alt_m < 0.95 * altitude_m:
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline:
                 raise VehicleError(f"takeoff: {self.telemetry.rel_alt_m:.1f} m after {timeout_s:g} s, "
                                    f"wanted {altitude_m:g} m")
-            if self.telemetry.flight_mode not in ("OFFBOARD", "TAKEOFF", "UNKNOWN"):
+            # The new mode shows in the next HEARTBEAT (1 Hz): judge the mode only after that.
+            if now - sent_s > 3.0 and self.telemetry.flight_mode not in ("OFFBOARD", "TAKEOFF"):
                 raise VehicleError(f"takeoff interrupted: mode {self.telemetry.flight_mode}")
             await asyncio.sleep(0.1)
 
@@ -264,11 +269,27 @@ class MavsdkVehicle:
         self._offboard_active = False
         await self._offboard.stop()
 
-    def stop_stream_now(self) -> None:
-        """From any thread, even while the event loop is stuck: end the setpoint stream."""
-        if self._offboard is not None:
-            self._offboard._plugin.stop()  # the synchronous native call, not the executor
+    def release_stream(self) -> None:
+        """End MAVSDK's setpoint stream *without* a mode change (the pilot has the vehicle).
+
+        ``offboard.stop()`` would switch ArduCopter to BRAKE, taking the vehicle from the
+        pilot; and MAVSDK does not reliably end its 20 Hz re-send on a mode change by
+        itself. Destroying the native offboard plugin ends the stream at once; a fresh one
+        takes its place for later. Thread-safe (the plugin's destroy is).
+        """
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+
+        if self._offboard is None:
+            return
+        old, self._offboard = self._offboard, OffboardAsync(self._system)
+        old._plugin.destroy()
         self._offboard_active = False
+
+    def stop_stream_now(self) -> None:
+        """For the watchdog thread, while the event loop is stuck: end the stream, then hold."""
+        self.release_stream()
+        if self._action is not None:
+            self._action._plugin.hold()  # synchronous native call, not the (maybe busy) executor
 
     async def hold(self) -> None:
         await self._action.hold()
@@ -301,6 +322,27 @@ async def _pump(subscribe, handler) -> None:
         except Exception as exc:
             log.warning("subscription_failed", stream=handler.__name__, error=str(exc))
         await asyncio.sleep(1.0)
+
+
+_mavsdk_log_routed = False
+
+
+def _route_mavsdk_log() -> None:
+    """MAVSDK's own log into ours: warnings and errors as events, its debug chatter dropped."""
+    global _mavsdk_log_routed
+    if _mavsdk_log_routed:
+        return
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    mav_log = logsetup.get("mavsdk")
+
+    def on_log(level, message: str, file, line) -> bool:
+        if level >= LogLevel.WARN:
+            mav_log.warning("mavsdk", level=level.name, message=message)
+        return True  # suppress MAVSDK's default printing to stdout
+
+    log_subscribe(on_log)
+    _mavsdk_log_routed = True
 
 
 def _enum_name(value) -> str:
