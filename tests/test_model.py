@@ -288,3 +288,22 @@ def test_gps_error_rejects_bad_radius():
         m.gps_error(-1.0, 0)
     with pytest.raises(ValueError):
         m.gps_error(float("nan"), 0)
+
+
+def test_functions_never_mutate_their_inputs():
+    """States are values by convention (not frozen, for speed): check the convention holds."""
+    import copy
+
+    s = run(hovering(10.0), 1.0, setpoint=(3.0, 1.0, 0.0, 45.0))
+    err = m.gps_error(4.0, 9)
+    snap_s, snap_e = copy.copy(s), copy.copy(err)
+    m.step(s, P, DT)
+    m.set_velocity_setpoint(s, 1.0, 2.0, 0.0)
+    m.set_mode(s, m.Mode.RTL)
+    m.takeoff(s, 20.0)
+    m.disarm(s)
+    m.advance_gps_error(err, 1.0)
+    m.gps_reading(s, err)
+    step_rtl = m.set_mode(s, m.Mode.RTL).state
+    m.step(step_rtl, P, DT)
+    assert s == snap_s and err == snap_e

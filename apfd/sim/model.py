@@ -44,8 +44,8 @@ the same seed and the same sequence of ``dt_s`` give the same errors, and a snap
 plain copy. The reported position is truth plus that offset (:func:`gps_reading`); the
 truth is always :class:`VehicleState` itself.
 
-Speed: plain floats, slots dataclasses, no numpy; :func:`step` on a parked vehicle returns
-its argument unchanged.
+Speed: plain floats, slots dataclasses built positionally, no numpy; :func:`step` on a parked
+vehicle returns its argument unchanged.
 """
 
 from __future__ import annotations
@@ -201,9 +201,13 @@ class VehicleParams:
 DEFAULT_PARAMS = VehicleParams()
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class VehicleState:
     """The true state of one vehicle, NED about the mission origin.
+
+    A value by convention: no function here mutates a state, each returns a new one. (Not
+    ``frozen=True``: a frozen dataclass takes ten times longer to build, 3.4 µs instead of
+    0.3 µs for these 24 fields, and building states is most of :func:`step`'s cost.)
 
     ``sp_*`` is the last GUIDED velocity setpoint and ``sp_age_s`` its age (``inf`` when
     there is none); ``guided_velocity`` tells whether GUIDED is flying it (else it holds).
@@ -392,19 +396,18 @@ def set_velocity_setpoint(
         return Result(state, "Setpoint: not in GUIDED")
     if not (math.isfinite(vn_m_s) and math.isfinite(ve_m_s) and math.isfinite(vd_m_s)):
         return Result(state, "Setpoint: not finite")
-    if yaw_deg is not None and not math.isfinite(yaw_deg):
-        yaw_deg = None
+    if yaw_deg is not None:
+        yaw_deg = yaw_deg % 360.0 if math.isfinite(yaw_deg) else None
+    s = state
+    # Built field by field, not with dataclasses.replace: this is the hot command (the fast
+    # engine sends one per vehicle per tick) and replace() costs several times more.
     return Result(
-        replace(
-            state,
-            sp_vn_m_s=vn_m_s,
-            sp_ve_m_s=ve_m_s,
-            sp_vd_m_s=vd_m_s,
-            sp_yaw_deg=None if yaw_deg is None else yaw_deg % 360.0,
-            sp_age_s=0.0,
-            guided_velocity=not state.landed,
-            taking_off=False,
-        )
+        VehicleState(
+            s.north_m, s.east_m, s.down_m, s.vn_m_s, s.ve_m_s, s.vd_m_s, s.yaw_deg, s.mode,
+            s.armed, s.landed, False, not s.landed, vn_m_s, ve_m_s, vd_m_s, yaw_deg, 0.0,
+            s.target_down_m, s.home_north_m, s.home_east_m, s.home_down_m, s.rtl_phase,
+            s.phase_s, s.ground_s,
+        )  # fmt: skip
     )
 
 
@@ -593,9 +596,11 @@ GPS_SIGMA_FRACTION = 0.4
 GPS_TAU_S = 20.0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class GpsError:
     """A horizontal GPS offset (metres) that wanders slowly and stays within ``radius_m``.
+
+    A value by convention, like :class:`VehicleState` (not frozen, for speed).
 
     Two first-order Gauss-Markov stages in cascade: ``drive_*`` is a GM process, the offset
     ``north_m``/``east_m`` follows it through a first-order lag with the same time constant.
@@ -623,21 +628,16 @@ class GpsReading(NamedTuple):
     vd_m_s: float
 
 
-def _next_uniform(s: int) -> tuple[int, float]:
-    """splitmix64: the next state and a uniform float in (0, 1)."""
+def _gauss_pair(s: int) -> tuple[int, float, float]:
+    """splitmix64 step, its 64 bits split into two uniforms, Box-Muller: two N(0, 1)."""
     s = (s + 0x9E3779B97F4A7C15) & _MASK64
-    z = s
-    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((s ^ (s >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
     z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
     z ^= z >> 31
-    return s, ((z >> 11) + 0.5) * (1.0 / 9007199254740992.0)
-
-
-def _gauss_pair(s: int) -> tuple[int, float, float]:
-    s, u1 = _next_uniform(s)
-    s, u2 = _next_uniform(s)
+    u1 = ((z >> 32) + 0.5) * (1.0 / 4294967296.0)  # in (0, 1): log() never sees 0
+    u2 = (z & 0xFFFFFFFF) * (2.0 * math.pi / 4294967296.0)
     r = math.sqrt(-2.0 * math.log(u1))
-    return s, r * math.cos(2.0 * math.pi * u2), r * math.sin(2.0 * math.pi * u2)
+    return s, r * math.cos(u2), r * math.sin(u2)
 
 
 def _clip(n: float, e: float, radius: float) -> tuple[float, float]:
