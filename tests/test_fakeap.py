@@ -564,3 +564,19 @@ def fakeap_fixtures_repo() -> str:
     from fakeap_fixtures import REPO
 
     return str(REPO)
+
+
+def test_ekf_failsafe_lands_after_gps_loss_when_configured():
+    ap, g, t = flying_ap(10.0, ekf_failsafe_s=2.0)
+    g.ack(t, 176, 1, Mode.GUIDED)
+    ap.control({"cmd": "gps_loss", "seconds": 30.0}, t)
+    texts = [m.text for m in g.run(t, t + 3.0) if m.get_type() == "STATUSTEXT"]
+    assert ap.state.mode == Mode.LAND and "EKF Failsafe: changed to LAND Mode" in texts
+
+
+def test_set_mode_message_is_honoured_and_acked():
+    ap, g = new_ap()
+    g.run(0.0, 2.5)
+    msgs = g.send(g.tx.set_mode_encode(1, 1, Mode.GUIDED), 2.5)
+    assert [(m.get_type(), m.command, m.result) for m in msgs] == [("COMMAND_ACK", 11, 0)]
+    assert ap.state.mode == Mode.GUIDED
