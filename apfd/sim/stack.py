@@ -52,6 +52,7 @@ class VehicleSpec:
     avoid: bool = True
     apf: dict[str, Any] = field(default_factory=dict)  # config `apf:` section values
     gps_error_m: float = 0.0
+    hover: bool = False  # no waypoints, never lands: an obstacle for the others
 
 
 @dataclass
@@ -67,6 +68,7 @@ class StackPlan:
     clock_offset_s: float = 0.0  # ± per vehicle, alternating
     with_reference: bool = True
     timeout_s: float = 600.0
+    base_config: dict[str, Any] = field(default_factory=dict)  # merged under each daemon's config
 
 
 @dataclass
@@ -129,9 +131,9 @@ def _daemon_config(spec: VehicleSpec, plan: StackPlan, mav_port: int,
     for n, e in spec.waypoints_ne:
         lat, lon, _ = origin.to_geodetic(n, e, 0.0)
         waypoints.append({"lat": lat, "lon": lon})
-    return {
+    own = {
         "vehicle": {"id": spec.id, "connection": f"udpin://127.0.0.1:{mav_port}", "connect_timeout_s": 30},
-        "mission": {"altitude_m": plan.altitude_m, "takeoff": True, "land_at_end": True,
+        "mission": {"altitude_m": plan.altitude_m, "takeoff": True, "land_at_end": not spec.hover,
                     "exit_after_landing": True, "start_time_unix_s": start_time, "waypoints": waypoints},
         "apf": {**spec.apf, "avoid": spec.avoid},
         "beacon": {"port": beacon_port, "send_port": send_port, "address": LOOPBACK_BROADCAST,
@@ -139,6 +141,18 @@ def _daemon_config(spec: VehicleSpec, plan: StackPlan, mav_port: int,
         "log": {"dir": str(run_dir / f"flightlogs-{spec.id}"), "format": "json"},
         "safety": {"arm_timeout_s": 30},
     }
+    return _merge(plan.base_config, own)
+
+
+def _merge(base: dict, own: dict) -> dict:
+    """``own`` over ``base``, section by section (the run's ports and routes always win)."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
+    for key, value in own.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
 
 
 def _spawn(cmd: list[str], log_path: Path) -> subprocess.Popen:
@@ -213,7 +227,7 @@ async def _run_group(plan: StackPlan, specs: list[VehicleSpec], run_dir: Path, s
         if env_offset:
             daemon_cmd += ["--set", f"beacon.clock_offset_s={env_offset}"]
         procs.append(_spawn(daemon_cmd, run_dir / f"apfd-{spec.id}.log"))
-        paths[spec.id] = {"truth": truth, "log": run_dir / f"apfd-{spec.id}.log",
+        paths[spec.id] = {"spec": spec, "truth": truth, "log": run_dir / f"apfd-{spec.id}.log",
                           "flightlogs": run_dir / f"flightlogs-{spec.id}"}
     progress(f"{run_dir.name}: started {len(specs)} fake autopilots and {len(specs)} daemons")
     return procs, paths, relay
@@ -237,8 +251,8 @@ async def run_async(plan: StackPlan, seed: int = 0, out_dir: Path | None = None,
     start_time = time.time() + TAKEOFF_ALLOWANCE_S
     groups = {"avoid": plan.vehicles}
     if plan.with_reference:
-        groups["reference"] = [VehicleSpec(v.id, v.start_ne, v.waypoints_ne, False, v.apf, v.gps_error_m)
-                               for v in plan.vehicles]
+        groups["reference"] = [VehicleSpec(v.id, v.start_ne, v.waypoints_ne, False, v.apf, v.gps_error_m,
+                                           v.hover) for v in plan.vehicles]
     started = {}
     all_procs: list[subprocess.Popen] = []
     try:
@@ -247,7 +261,9 @@ async def run_async(plan: StackPlan, seed: int = 0, out_dir: Path | None = None,
             started[name] = (procs, paths, relay)
             all_procs += procs
         deadline = time.monotonic() + plan.timeout_s
-        daemons = [p for procs, _, _ in started.values() for p in procs[1::2]]
+        # Hovering vehicles never land: the run ends when every other daemon has exited.
+        daemons = [p for procs, paths, _ in started.values()
+                   for p, vpaths in zip(procs[1::2], paths.values()) if not vpaths["spec"].hover]
         last_report = 0.0
         while any(d.poll() is None for d in daemons):
             if time.monotonic() > deadline:
@@ -270,3 +286,81 @@ async def run_async(plan: StackPlan, seed: int = 0, out_dir: Path | None = None,
 def run(plan: StackPlan, seed: int = 0, out_dir: Path | None = None,
         progress: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> StackResult:
     return asyncio.run(run_async(plan, seed, out_dir, progress))
+
+
+# --- the engine contract of apfd.sim.tracks: Scenario in, RunResult out ----------------
+
+def plan_from_scenario(scenario, with_reference: bool = True, base_config: dict | None = None) -> StackPlan:
+    """A StackPlan for a validated :class:`apfd.sim.scenario.Scenario`."""
+    vehicles = []
+    for v in scenario.vehicles:
+        apf: dict[str, Any] = {"preset": scenario.preset}
+        over = scenario.overrides()
+        named = {k: over.pop(k) for k in ("v_max", "d0", "ds", "alpha", "time_to_react") if k in over}
+        apf.update(named)
+        if v.v_max is not None:
+            apf["v_max"] = v.v_max
+        if over:
+            apf["overrides"] = over
+        wps = [] if v.hover else [(w.north, w.east) for w in v.waypoints]
+        vehicles.append(VehicleSpec(v.id, (v.start.north, v.start.east), wps, v.avoid and not v.hover, apf,
+                                    scenario.faults.gps_error_m, v.hover))
+    f = scenario.faults
+    return StackPlan(scenario.name, scenario.origin, scenario.altitude_m, vehicles, f.beacon_loss,
+                     f.beacon_delay_s, f.beacon_duplicate, f.beacon_reorder, f.clock_offset_s,
+                     with_reference, timeout_s=(scenario.max_time_s or 400.0) + TAKEOFF_ALLOWANCE_S + 60,
+                     base_config=dict(base_config or {}))
+
+
+def _progress_events(flight_logs: list[Path]) -> list[tuple[float, int]]:
+    """(unix time, waypoints reached) whenever the daemon's mission index changed."""
+    from apfd import flightlog
+
+    events: list[tuple[float, int]] = []
+    offset = None
+    last = 0
+    for path in flight_logs:
+        for rec in flightlog.read(path):
+            if rec.get("kind") == "start":
+                offset = rec["wall_time_s"] - rec["t_s"]
+            elif rec.get("kind") == "tick" and offset is not None:
+                idx = rec["out"]["progress"]
+                if idx != last:
+                    events.append((rec["t_s"] + offset, idx))
+                    last = idx
+    return events
+
+
+def _tracks(run: StackRun, plan: StackPlan):
+    from apfd.sim.tracks import track_from_truth
+
+    out = {}
+    for spec in plan.vehicles:
+        out[spec.id] = track_from_truth(
+            spec.id, run.truth.get(spec.id, []), run.start_time_unix_s, spec.start_ne, spec.waypoints_ne,
+            avoid=spec.avoid, hover=spec.hover,
+            progress_events=_progress_events(run.flight_logs.get(spec.id, [])))
+    return out
+
+
+def run_scenario(scenario, seed: int = 0, *, progress: Callable[[str], None] | None = None,
+                 out_dir: Path | None = None, with_reference: bool = True, base_config: dict | None = None):
+    """Fly a scenario on the full stack (and its reference at the same time): RunResult."""
+    from apfd.sim.tracks import RunResult
+
+    say = progress or (lambda s: None)
+    plan = plan_from_scenario(scenario, with_reference, base_config)
+    t0 = time.monotonic()
+    res = run(plan, seed, out_dir, say)
+    wall = time.monotonic() - t0
+
+    def result(run_: StackRun, name: str, ref=None) -> RunResult:
+        tracks = _tracks(run_, plan)
+        sim_time = max((t.t_s[-1] for t in tracks.values() if len(t)), default=0.0)
+        failed = {vid: code for vid, code in run_.exit_codes.items() if code not in (0, None)}
+        return RunResult(name, "stack", seed, tracks, sim_time, wall, ref,
+                         info={"out_dir": str(res.out_dir), "exit_codes": run_.exit_codes,
+                               "failed_daemons": failed})
+
+    reference = result(res.reference, f"{scenario.name} (reference)") if res.reference else None
+    return result(res.run, scenario.name, reference)
