@@ -7,7 +7,8 @@ Public API
 ----------
 ``Status``
     :class:`enum.IntFlag` of the sender's state: ``ARMED``, ``IN_AIR``, ``AVOIDING``,
-    ``HOLDING``, ``GPS_OK``, ``LANDED``, ``PILOT`` (yielded to the pilot). Bit 7 is
+    ``HOLDING``, ``GPS_OK``, ``LANDED``, ``PILOT`` (not avoiding: yielded to the pilot,
+    passive or shadow mode, or avoidance off; receivers treat it as non-cooperative). Bit 7 is
     reserved and must be zero in version 1.
 ``Beacon``
     Frozen value: ``sender_id`` (u16), ``epoch`` (u16 boot counter: a sender increments it
@@ -142,7 +143,7 @@ class Status(enum.IntFlag):
     HOLDING = 0x08
     GPS_OK = 0x10
     LANDED = 0x20
-    PILOT = 0x40  # yielded to the pilot: apfd is not commanding this vehicle
+    PILOT = 0x40  # not avoiding: yielded to the pilot, passive/shadow, or avoidance off
 
 
 _STATUS_MASK: Final = 0x7F

@@ -390,8 +390,8 @@ class Daemon:
             flags |= Status.AVOIDING
         if self.state in (State.HOLDING, State.FAILSAFE):
             flags |= Status.HOLDING
-        if self.state is State.PILOT:
-            flags |= Status.PILOT
+        if self.state is State.PILOT or self.passive or self.shadow or not self.cfg.apf.avoid:
+            flags |= Status.PILOT  # "not avoiding": others must not count on us giving way
         return flags
 
     async def _beacon_send(self) -> None:
@@ -424,7 +424,8 @@ class Daemon:
         for b, age_s in self.table.snapshot(now_s):
             n, e, d = self.origin.to_ned(b.lat_deg, b.lon_deg, b.alt_m)
             vn, ve, vd = b.vel_ned_m_s
-            out.append(NeighborState(b.sender_id, n, e, d, vn, ve, vd, age_s, "beacon"))
+            kind = "noncoop" if b.flags & Status.PILOT else "beacon"
+            out.append(NeighborState(b.sender_id, n, e, d, vn, ve, vd, age_s, kind))
         adsb = self.vehicle.telemetry.adsb
         for icao, a in list(adsb.items()):
             age_s = now_s - a.rx_s
