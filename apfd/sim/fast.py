@@ -144,6 +144,7 @@ _REVIEWED_FIELDS = frozenset({
     "closing_gate", "min_radius_m", "predict", "max_predict_s", "gps_margin_m", "stale_after_s",
     "stale_caution_radius_m", "stale_speed_m_s", "accel_limit_m_s2", "vertical_margin_m",
     "adsb_margin_m", "adsb_time_to_react",
+    "tie_break_miss_m", "gate_hold_s",  # a held neighbour is in the memory's `gated`, which the cutoff always keeps
 })
 CUTOFF_SLACK_M = 1.0  # far above float rounding; keeps every comparison on the safe side
 
@@ -157,13 +158,14 @@ class _Cutoff:
     position and ``d = d_true - margin`` (``margin = gps_margin_m + adsb_margin_m``), that
     needs ``d < min_radius_m`` or ``d < stale_caution_radius_m`` or eq. 2's
     ``d < ttr * r``, where ``ttr <= max(time_to_react, adsb_time_to_react)`` and ``r`` is the
-    neighbour's reported speed ``s_j`` (paper) or ``max(s_j, closing speed, own speed) <=
-    s_j + s_own`` (closing gate: the closing speed is at most the norm of the velocity
-    difference). Prediction moves the neighbour by at most ``s_j * max_predict_s``. So a
-    neighbour whose *reported* position is at least
+    neighbour's reported speed ``s_j`` (paper) or ``max(s_j, closing speed, s_own)`` (closing
+    gate), and the closing speed, a projection of the velocity difference, is at most its
+    norm ``|v_j - v_own|``. Prediction moves the neighbour by at most ``s_j * max_predict_s``.
+    So a neighbour whose *reported* position is at least
 
-        R_j = max(min_radius_m, stale_caution_radius_m, ttr * (s_j [+ s_own]))
-              + margin + s_j * max_predict_s [if predict] + slack
+        R_j = max(min_radius_m, stale_caution_radius_m, ttr * r_j)
+              + margin + s_j * max_predict_s [if predict] + slack,
+        r_j = s_j (paper) or max(s_j, |v_j - v_own|, s_own) (closing gate)
 
     away cannot be gated in, cannot raise caution, and is dropped. Dropping also removes its
     "far" diagnostic, which the command does not depend on; and a neighbour the memory still
@@ -174,20 +176,22 @@ class _Cutoff:
     the delivery radius in :func:`_delivery_radius_m`.
     """
 
-    __slots__ = ("enabled", "base_m", "ttr_s", "own_coef", "predict_s", "margin_m", "reach_max_m")
+    __slots__ = ("enabled", "base_m", "ttr_s", "closing", "predict_s", "margin_m", "reach_max_m")
 
     def __init__(self, params: ApfParams, speed_bound_m_s: float, enabled: bool = True) -> None:
         fields = {f.name for f in dataclasses.fields(ApfParams)}
         self.enabled = enabled and fields <= _REVIEWED_FIELDS
         self.base_m = max(params.min_radius_m, params.stale_caution_radius_m)
         self.ttr_s = max(params.time_to_react, params.adsb_time_to_react)
-        self.own_coef = 1.0 if params.closing_gate else 0.0
+        self.closing = params.closing_gate
         self.predict_s = params.max_predict_s if params.predict else 0.0
         self.margin_m = params.gps_margin_m + params.adsb_margin_m + CUTOFF_SLACK_M
-        self.reach_max_m = self.reach_m(speed_bound_m_s, speed_bound_m_s) if self.enabled else math.inf
+        v = speed_bound_m_s
+        self.reach_max_m = self.reach_m(v, 2.0 * v if self.closing else v) if self.enabled else math.inf
 
-    def reach_m(self, neighbor_speed: float, own_speed: float) -> float:
-        gate = self.ttr_s * (neighbor_speed + self.own_coef * own_speed)
+    def reach_m(self, neighbor_speed: float, reaction_bound: float) -> float:
+        """R_j for a neighbour flying ``neighbor_speed`` with ``r_j <= reaction_bound``."""
+        gate = self.ttr_s * reaction_bound
         return (gate if gate > self.base_m else self.base_m) + self.margin_m + self.predict_s * neighbor_speed
 
 
@@ -240,7 +244,7 @@ def _airborne_template(altitude_m: float, params: model.VehicleParams) -> model.
 class _Vehicle:
     __slots__ = ("spec", "id", "params", "plan", "avoid", "hover", "state", "gps", "own", "own_speed",
                  "table", "progress", "memory", "seq", "epoch", "alive", "landing", "cutoff", "track",
-                 "clock_us", "tel_phase", "ctl_phase", "bcn_phase", "last_beacon")
+                 "clock_us", "tel_phase", "ctl_phase", "bcn_phase", "samples")
 
     def __init__(self, spec: VehicleSpec, params: ApfParams, altitude_m: float, vparams: model.VehicleParams,
                  gps_error_m: float, seed: int, rng: random.Random, clock_offset_s: float, index: int,
@@ -274,7 +278,7 @@ class _Vehicle:
         self.tel_phase = rng.randrange(TEL_STEPS)
         self.ctl_phase = rng.randrange(CTL_STEPS)
         self.bcn_phase = rng.randrange(BCN_STEPS)
-        self.last_beacon: SimBeacon | None = None
+        self.samples: list[tuple] = []
 
     def sample_telemetry(self) -> None:
         r = model.gps_reading(self.state, self.gps)
@@ -282,9 +286,20 @@ class _Vehicle:
         self.own_speed = math.hypot(r.vn_m_s, r.ve_m_s)
 
     def record(self, t_s: float) -> None:
+        # One tuple per sample here; the track's arrays are filled once at the end (cheaper).
         s = self.state
-        self.track.append(t_s, s.north_m, s.east_m, s.down_m, s.vn_m_s, s.ve_m_s, s.vd_m_s,
-                          not s.landed, self.progress.index)
+        self.samples.append((t_s, s.north_m, s.east_m, s.down_m, s.vn_m_s, s.ve_m_s, s.vd_m_s,
+                             0 if s.landed else 1, self.progress.index))
+
+    def finish_track(self) -> Track:
+        tr = self.track
+        if self.samples:
+            cols = list(zip(*self.samples))
+            for name, col in zip(("t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
+                                  "airborne", "wp_reached"), cols):
+                getattr(tr, name).extend(col)
+        self.samples = []
+        return tr
 
 
 def estimate_time_s(scenario: Scenario) -> float:
@@ -331,6 +346,8 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
         vehicles.append(v)
     for v in vehicles:
         v.sample_telemetry()
+    # What a receiver learns from the beacon's PILOT ("not avoiding") flag, as the daemon does.
+    kind_of = {v.id: "beacon" if v.avoid and not v.hover else "noncoop" for v in vehicles}
 
     delay_max_s = f.beacon_delay_s + (REORDER_DELAY_S[1] if f.beacon_reorder > 0 else 0.0)
     if delay_max_s + 1.0 / BEACON_HZ >= NEIGHBOR_TIMEOUT_S:
@@ -363,9 +380,11 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
     receivers = [v for v in vehicles if v.avoid and not v.hover]
     flying = [v for v in vehicles if not v.hover]
     grid: dict[tuple[int, int], list[_Vehicle]] = {}
+    near: dict[tuple[int, int], list[_Vehicle]] = {}  # cell -> receivers in it and the 8 around it
 
     def rebuild_grid() -> None:
         grid.clear()
+        near.clear()
         for r in receivers:
             if r.alive:
                 grid.setdefault((int(math.floor(r.state.north_m / cell_m)),
@@ -374,14 +393,17 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
     def candidates(s: _Vehicle) -> list[_Vehicle]:
         if not use_grid:
             return receivers
-        cx = int(math.floor(s.state.north_m / cell_m))
-        cy = int(math.floor(s.state.east_m / cell_m))
-        out: list[_Vehicle] = []
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                cell = grid.get((cx + dx, cy + dy))
-                if cell:
-                    out.extend(cell)
+        key = (int(math.floor(s.state.north_m / cell_m)), int(math.floor(s.state.east_m / cell_m)))
+        out = near.get(key)
+        if out is None:
+            cx, cy = key
+            out = []
+            for dx in (-1, 0, 1):
+                for dy in (-1, 0, 1):
+                    cell = grid.get((cx + dx, cy + dy))
+                    if cell:
+                        out.extend(cell)
+            near[key] = out
         return out
 
     def send_beacon(s: _Vehicle, k: int, t: float) -> None:
@@ -427,19 +449,37 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
             if snap:
                 out: list[NeighborState] = []
                 c = v.cutoff
-                keep = {sid for sid, _, _ in v.memory.sides} if v.memory.sides else None
-                on, oe = own.north_m, own.east_m
+                mem = v.memory
+                held = getattr(mem, "gated", ())  # gate hysteresis (safe preset), if the controller has it
+                keep = ({sid for sid, _, _ in mem.sides} | {sid for sid, _ in held}
+                        if (mem.sides or held) else None)
+                n_cut = 0
+                on, oe, ovn, ove = own.north_m, own.east_m, own.vel_n_m_s, own.vel_e_m_s
+                s_own = v.own_speed
+                cut_enabled, closing = c.enabled, c.closing
+                base, ttr, margin, predict_s = c.base_m, c.ttr_s, c.margin_m, c.predict_s
                 for b, age in snap:
-                    if c.enabled:
+                    if cut_enabled:
+                        r = b.speed
+                        if closing:
+                            rel = math.hypot(b.vn - ovn, b.ve - ove)
+                            if rel > r:
+                                r = rel
+                            if s_own > r:
+                                r = s_own
+                        reach = ttr * r
+                        if reach < base:
+                            reach = base
+                        reach += margin + predict_s * b.speed
                         dn = b.north_m - on
                         de = b.east_m - oe
-                        reach = c.reach_m(b.speed, v.own_speed)
                         if dn * dn + de * de >= reach * reach and (keep is None or b.sender_id not in keep):
-                            counters["neighbors_cut"] += 1
+                            n_cut += 1
                             continue
                     out.append(NeighborState(b.sender_id, b.north_m, b.east_m, b.down_m, b.vn, b.ve, b.vd,
-                                             age, "beacon"))
+                                             age, kind_of[b.sender_id]))
                 counters["neighbors_passed"] += len(out)
+                counters["neighbors_cut"] += n_cut
                 neighbors = tuple(out)
         res = tick.step(tick.TickInput(t, own, neighbors, v.progress, v.memory), v.plan, v.params, v.id)
         counters["ticks"] += 1
@@ -504,6 +544,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
                 last_report = now
                 progress(f"  {scenario.name}: t={t_next:.0f} s, {remaining}/{len(flying)} vehicles still flying, "
                          f"{t_next / (now - wall0):.1f}x real time")
+    tracks = {v.id: v.finish_track() for v in vehicles}
     wall = time.perf_counter() - wall0
     for v in vehicles:
         for name, count in v.table.counters.items():
@@ -515,5 +556,5 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
         info["cutoff_off_reason"] = ("ApfParams has fields the cutoff was not reviewed for"
                                      if any({f.name for f in dataclasses.fields(ApfParams)} - _REVIEWED_FIELDS)
                                      else "beacon delay too close to the neighbour timeout")
-    return RunResult(scenario.name, "fast", seed, {v.id: v.track for v in vehicles}, max(0.0, t), wall,
+    return RunResult(scenario.name, "fast", seed, tracks, max(0.0, t), wall,
                      None, counters, info)
