@@ -41,8 +41,10 @@ class ApfParams:
     tie_break: bool = False  # 1. give way to the right in near head-on encounters
     tie_break_angle_deg: float = 30.0  # rotate the repulsion this far to the right
     tie_break_front_deg: float = 90.0  # a neighbour within this bearing of our course is "ahead"
+    tie_break_miss_m: float = 2.0  # predicted miss below this is a tie: give way to the right
     tie_break_hold_s: float = 5.0  # hysteresis: a chosen side is kept at least this long
     closing_gate: bool = False  # 2. gate on max(neighbour speed, closing speed, own speed)
+    gate_hold_s: float = 0.0  # 2. once gated in, stay gated in this long (0 = off)
     min_radius_m: float = 0.0  # 2. always react inside this radius (hovering vehicles)
     predict: bool = False  # 3. predict each neighbour to now from its beacon age
     max_predict_s: float = 2.0  # never extrapolate further than this
@@ -70,13 +72,16 @@ class ControllerMemory:
     """What the safe preset carries from one tick to the next (the paper needs nothing).
 
     ``sides`` maps a neighbour id to (side, since_s): +1 = we pass it on our right-hand
-    rule side, kept for ``tie_break_hold_s`` (hysteresis). ``last_command`` feeds the
-    rate limit. ``last_t_s`` is the time of the previous tick.
+    rule side, kept for ``tie_break_hold_s`` (hysteresis). ``gated`` keeps, per neighbour,
+    when it was last gated in, so that it stays gated in for ``gate_hold_s`` (hysteresis:
+    no on/off chatter at the gate's edge). ``last_command`` feeds the rate limit.
+    ``last_t_s`` is the time of the previous tick.
     """
 
     last_t_s: float | None = None
     last_command: tuple[float, float] = (0.0, 0.0)
     sides: tuple[tuple[int, int, float], ...] = ()
+    gated: tuple[tuple[int, float], ...] = ()  # (id, last time gated in): gate hysteresis
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,6 +246,7 @@ def compute(
 
     # Eq. 2 and 3: repulsion from each neighbour that is gated in.
     sides = {sid: (side, since) for sid, side, since in memory.sides}
+    gated_at = dict(memory.gated)
     terms: list[NeighborTerm] = []
     rep_n = rep_e = 0.0
     caution = False
@@ -263,6 +269,8 @@ def compute(
             reason = "min_radius"
         elif gated_in(d, r, ttr):
             reason = "time_to_react"
+        elif params.gate_hold_s > 0.0 and now_s - gated_at.get(n.sender_id, -math.inf) < params.gate_hold_s:
+            reason = "gate_hold"
         else:
             terms.append(NeighborTerm(n.sender_id, d_true, False, (0.0, 0.0), "far"))
             continue
@@ -272,7 +280,9 @@ def compute(
         else:
             direction = _coincident_direction(to_target, own_id)
         if params.tie_break:
-            direction = _tie_break(direction, to_target, n, own, sides, now_s, params)
+            direction = _tie_break(direction, to_target, n, own, rel, sides, now_s, params)
+        if reason != "gate_hold":
+            gated_at[n.sender_id] = now_s
         rep = (direction[0] * magnitude, direction[1] * magnitude)
         rep_n += rep[0]
         rep_e += rep[1]
@@ -298,6 +308,8 @@ def compute(
         last_t_s=now_s,
         last_command=total,
         sides=tuple((sid, side, since) for sid, (side, since) in sorted(sides.items()) if sid in live),
+        gated=tuple((sid, t) for sid, t in sorted(gated_at.items())
+                    if sid in live and now_s - t < params.gate_hold_s),
     )
     diag = Diagnostics(
         target_distance_m=target_distance,
@@ -313,16 +325,24 @@ def compute(
 
 
 def _tie_break(direction: tuple[float, float], to_target: tuple[float, float], n: NeighborState,
-               own: OwnState, sides: dict[int, tuple[int, float]], now_s: float,
+               own: OwnState, rel: tuple[float, float], sides: dict[int, tuple[int, float]], now_s: float,
                params: ApfParams) -> tuple[float, float]:
-    """Safe preset, feature 1: rotate the repulsion of a neighbour ahead to our right.
+    """Safe preset, feature 1: turn the repulsion of a neighbour ahead to a chosen side.
 
-    In a near head-on the repulsion points straight back along our course and only cancels
-    the attraction (the paper's stand-off 25 m apart). Rotated to our right, it makes each
-    vehicle step to its own right, so they pass left side to left side; with every vehicle
-    doing the same, a crowd circulates one way round instead of jamming. A neighbour counts
-    as ahead within ``tie_break_front_deg`` of our course; once chosen, the side is held for
-    ``tie_break_hold_s`` so it never flips back and forth.
+    In a head-on the repulsion points straight back along the course and only cancels the
+    attraction (the paper's stand-off 25 m apart). Turned sideways, it makes the vehicle
+    pass. Between apfd vehicles both turn right, as the rules of the air say for a head-on
+    (and a crowd circulates one way instead of jamming). A vehicle that will not move out
+    of the way is passed on the side where the closest point of approach already lies
+    (``rel`` + relative velocity x time to CPA), so we never step into its path; a
+    predicted miss under ``tie_break_miss_m`` is a tie, passed to the right. Two apfd vehicles compute
+    the same CPA from the same two GPS positions, so their choices would agree; but the
+    plain right-hand rule resolves crossings between cooperative vehicles better (measured
+    in docs/controller.md), so the CPA side is used only for vehicles that do not avoid:
+    ADS-B traffic and apfd vehicles whose beacon says they are not avoiding ("noncoop").
+    A neighbour counts as ahead within ``tie_break_front_deg`` of our course; one behind us
+    is overtaking and gets plain repulsion (the overtaken vehicle keeps its course). Once
+    chosen, the side is held for ``tie_break_hold_s``, so it never flips back and forth.
     """
     course = to_target if math.hypot(*to_target) > COINCIDENT_M else (own.vel_n_m_s, own.vel_e_m_s)
     course_norm = math.hypot(*course)
@@ -331,9 +351,17 @@ def _tie_break(direction: tuple[float, float], to_target: tuple[float, float], n
         to_n = (-direction[0], -direction[1])
         cos_bearing = (course[0] * to_n[0] + course[1] * to_n[1]) / course_norm
         if cos_bearing > math.cos(math.radians(params.tie_break_front_deg)):
-            want = 1
+            vr = (own.vel_n_m_s - n.vel_n_m_s, own.vel_e_m_s - n.vel_e_m_s)  # our velocity relative to it
+            vr2 = vr[0] * vr[0] + vr[1] * vr[1]
+            t_cpa = max(0.0, -(rel[0] * vr[0] + rel[1] * vr[1]) / vr2) if vr2 > 1e-9 else 0.0
+            cpa = (rel[0] + vr[0] * t_cpa, rel[1] + vr[1] * t_cpa)  # it -> us at closest approach
+            cross = course[0] * cpa[1] - course[1] * cpa[0]  # > 0: we pass with it on our left
+            if n.kind == "beacon" or math.hypot(*cpa) < params.tie_break_miss_m:
+                want = 1  # cooperative, or a true tie: both give way to the right
+            else:
+                want = 1 if cross > 0 else -1  # it will not move: pass on the side the CPA lies
     side = _side(sides, n.sender_id, want, now_s, params.tie_break_hold_s)
     if side == 0:
         return direction
-    # A negative angle turns the (backward-pointing) repulsion toward our right-hand side.
-    return _rotate(direction, -math.radians(params.tie_break_angle_deg))
+    # Rotating the away-from-it vector by -angle turns it toward our right-hand side.
+    return _rotate(direction, -side * math.radians(params.tie_break_angle_deg))

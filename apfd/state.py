@@ -28,8 +28,9 @@ class NeighborState:
 
     ``age_s`` is how old the position is at the tick (receive age plus any transit the
     sender reported); the paper preset ignores it, the safe preset predicts with it.
-    ``kind`` is ``"beacon"`` for a cooperative apfd vehicle, ``"adsb"`` for
-    non-cooperative traffic reported by the autopilot.
+    ``kind`` is ``"beacon"`` for a cooperative apfd vehicle, ``"noncoop"`` for an apfd
+    vehicle whose beacon says it is not avoiding (a pilot has it, or avoidance is off), and
+    ``"adsb"`` for non-cooperative traffic reported by the autopilot.
     """
 
     sender_id: int

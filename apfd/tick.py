@@ -58,7 +58,8 @@ def input_record(inp: TickInput) -> dict:
         "neighbors": [asdict(n) for n in inp.neighbors],
         "progress": inp.progress.index,
         "memory": {"last_t_s": inp.memory.last_t_s, "last_command": list(inp.memory.last_command),
-                   "sides": [list(s) for s in inp.memory.sides]},
+                   "sides": [list(s) for s in inp.memory.sides],
+                   "gated": [list(g) for g in inp.memory.gated]},
     }
 
 
@@ -70,7 +71,8 @@ def input_from_record(rec: dict) -> TickInput:
         neighbors=tuple(NeighborState(**n) for n in rec["neighbors"]),
         progress=Progress(rec["progress"]),
         memory=ControllerMemory(mem["last_t_s"], tuple(mem["last_command"]),
-                                tuple(tuple(s) for s in mem["sides"])),
+                                tuple(tuple(s) for s in mem["sides"]),
+                                tuple(tuple(g) for g in mem.get("gated", ()))),
     )
 
 
