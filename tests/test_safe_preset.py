@@ -1,0 +1,196 @@
+"""The `safe` preset: each feature on its own (switchable), and no limit cycles in closed loop."""
+
+import dataclasses
+import math
+
+import pytest
+
+from apfd import tick
+from apfd.apf import ControllerMemory, Target, compute
+from apfd.mission import Mission, Progress
+from apfd.presets import make_params
+from apfd.sim import model
+from apfd.state import NeighborState, OwnState
+
+SAFE = make_params("safe")
+PAPER = make_params("paper")
+NORTH = Target(500.0, 0.0, -10.0)
+
+
+def own(n=0.0, e=0.0, vn=10.0, ve=0.0, d=-10.0):
+    return OwnState(n, e, d, vn, ve, 0.0)
+
+
+def nb(sid=2, n=100.0, e=0.0, vn=-10.0, ve=0.0, d=-10.0, age=0.0, kind="beacon"):
+    return NeighborState(sid, n, e, d, vn, ve, 0.0, age, kind)
+
+
+def only(**features):
+    """The paper preset with just these safe features switched on."""
+    return dataclasses.replace(PAPER, **features)
+
+
+def test_tie_break_gives_way_to_the_right_in_an_exact_head_on():
+    paper = compute(own(), [nb(n=60.0)], NORTH, PAPER).command
+    safe = compute(own(), [nb(n=60.0)], NORTH, only(tie_break=True)).command
+    assert paper.east_m_s == pytest.approx(0.0, abs=1e-9)  # the paper has nothing lateral
+    assert safe.east_m_s > 1.0  # northbound: right is east
+
+
+def test_tie_break_side_is_held_against_flip_flop():
+    p = only(tie_break=True, tie_break_hold_s=5.0)
+    mem = ControllerMemory()
+    # A non-cooperative vehicle slightly to our left: its CPA side says "pass it on the right".
+    out = compute(own(), [nb(n=80.0, e=-6.0, kind="noncoop")], NORTH, p, 0.0, mem)
+    first = out.command.east_m_s
+    # Noise moves it slightly to our right: the CPA side alone would now say "left".
+    out2 = compute(own(), [nb(n=78.0, e=6.0, kind="noncoop")], NORTH, p, 1.0, out.memory)
+    fresh = compute(own(), [nb(n=78.0, e=6.0, kind="noncoop")], NORTH, p, 1.0, ControllerMemory())
+    assert first > 0
+    assert fresh.command.east_m_s < 0  # without memory it would flip...
+    assert out2.command.east_m_s > 0  # ...with hysteresis it keeps the side
+    # After the hold time the side may change.
+    out3 = compute(own(), [nb(n=70.0, e=6.0, kind="noncoop")], NORTH, p, 7.0, out2.memory)
+    assert out3.command.east_m_s < 0
+
+
+def test_non_cooperative_vehicle_is_passed_on_the_side_away_from_its_track():
+    p = only(tie_break=True)
+    right_of_us = compute(own(), [nb(n=100.0, e=10.0, kind="noncoop")], NORTH, p).command
+    left_of_us = compute(own(), [nb(n=100.0, e=-10.0, kind="noncoop")], NORTH, p).command
+    assert right_of_us.east_m_s < left_of_us.east_m_s
+    assert right_of_us.east_m_s < 0  # it is east of our track: we go west
+
+
+def test_closing_gate_reacts_to_a_hovering_vehicle():
+    hovering = nb(n=100.0, vn=0.0)
+    assert not compute(own(), [hovering], NORTH, PAPER).diagnostics.neighbors[0].gated_in
+    assert compute(own(), [hovering], NORTH, only(closing_gate=True)).diagnostics.neighbors[0].gated_in
+
+
+def test_min_radius_reacts_when_everyone_is_slow():
+    slow = nb(n=30.0, vn=0.0)
+    standing = own(vn=0.0)
+    assert not compute(standing, [slow], NORTH, PAPER).diagnostics.neighbors[0].gated_in
+    term = compute(standing, [slow], NORTH, only(min_radius_m=40.0)).diagnostics.neighbors[0]
+    assert term.gated_in and term.reason == "min_radius"
+
+
+def test_gate_hold_keeps_a_neighbour_gated_in_after_the_gate_closes():
+    p = only(gate_hold_s=2.0)
+    out = compute(own(), [nb(n=100.0, vn=-10.0)], NORTH, p, 0.0)
+    assert out.diagnostics.neighbors[0].gated_in
+    # It stopped: eq. 2 alone would let go at once.
+    held = compute(own(), [nb(n=100.0, vn=0.0)], NORTH, p, 1.0, out.memory).diagnostics.neighbors[0]
+    gone = compute(own(), [nb(n=100.0, vn=0.0)], NORTH, p, 3.5, out.memory).diagnostics.neighbors[0]
+    assert held.gated_in and held.reason == "gate_hold"
+    assert not gone.gated_in
+
+
+def test_prediction_moves_an_old_beacon_forward():
+    stale = nb(n=100.0, vn=-10.0, age=0.5)
+    plain = compute(own(), [stale], NORTH, PAPER).diagnostics.neighbors[0].distance_m
+    predicted = compute(own(), [stale], NORTH, only(predict=True)).diagnostics.neighbors[0].distance_m
+    assert plain == pytest.approx(100.0)
+    assert predicted == pytest.approx(95.0)  # 0.5 s x 10 m/s closer
+    capped = compute(own(), [nb(n=100.0, vn=-10.0, age=9.0)], NORTH,
+                     only(predict=True, max_predict_s=2.0)).diagnostics.neighbors[0].distance_m
+    assert capped == pytest.approx(80.0)
+
+
+def test_gps_margin_is_taken_off_the_distance():
+    p = only(gps_margin_m=10.0)
+    rep = compute(own(vn=0.0), [nb(n=60.0)], None, p).diagnostics.repulsion_sum
+    assert math.hypot(*rep) == pytest.approx(10.0 / (0.04 * 50.0))
+
+
+def test_a_close_silent_neighbour_slows_us_a_far_one_does_not():
+    p = only(stale_caution_radius_m=60.0, stale_after_s=1.0, stale_speed_m_s=2.0)
+    close = compute(own(), [nb(n=50.0, e=30.0, vn=0.0, age=1.5)], NORTH, p)
+    far = compute(own(), [nb(n=300.0, vn=0.0, age=1.5)], NORTH, p)
+    fresh = compute(own(), [nb(n=50.0, e=30.0, vn=0.0, age=0.2)], NORTH, p)
+    assert close.diagnostics.caution and math.hypot(close.command.north_m_s, close.command.east_m_s) <= 2.0 + 1e-9
+    assert not far.diagnostics.caution and far.command.north_m_s == pytest.approx(10.0)
+    assert not fresh.diagnostics.caution
+
+
+def test_rate_limit_bounds_the_change_per_tick():
+    p = only(accel_limit_m_s2=3.0)
+    out = compute(own(vn=0.0), [], NORTH, p, 0.0, ControllerMemory(0.0 - 0.1, (0.0, 0.0)))
+    assert out.diagnostics.rate_limited
+    assert math.hypot(out.command.north_m_s, out.command.east_m_s) == pytest.approx(0.3)
+
+
+def test_vertical_margin_ignores_traffic_far_above():
+    p = only(vertical_margin_m=20.0)
+    above = nb(n=40.0, d=-45.0)
+    term = compute(own(), [above], NORTH, p).diagnostics.neighbors[0]
+    assert not term.gated_in and term.reason == "vertical"
+    assert compute(own(), [nb(n=40.0, d=-25.0)], NORTH, p).diagnostics.neighbors[0].gated_in
+
+
+def test_adsb_traffic_gets_its_own_larger_margins():
+    p = only(adsb_margin_m=15.0, adsb_time_to_react=25.0)
+    beacon = compute(own(vn=0.0), [nb(n=200.0, vn=-10.0)], None, p).diagnostics.neighbors[0]
+    adsb = compute(own(vn=0.0), [nb(n=200.0, vn=-10.0, kind="adsb")], None, p).diagnostics.neighbors[0]
+    assert not beacon.gated_in  # 200 m > 15 s x 10 m/s
+    assert adsb.gated_in  # 185 m < 25 s x 10 m/s
+    near_b = compute(own(vn=0.0), [nb(n=60.0)], None, p).diagnostics.repulsion_sum
+    near_a = compute(own(vn=0.0), [nb(n=60.0, kind="adsb")], None, p).diagnostics.repulsion_sum
+    assert math.hypot(*near_a) > math.hypot(*near_b)
+
+
+def _fly_pair(params, steps_s=120.0):
+    """Two vehicles head-on in closed loop (model at 50 Hz, controller at 10 Hz, perfect beacons)."""
+    plans = [Mission((Target(400.0, 0.0, -10.0),)), Mission((Target(0.0, 0.0, -10.0),))]
+    states = []
+    for start in (0.0, 400.0):
+        s = model.initial_state(start, 0.0)
+        for command in (lambda s: model.set_mode(s, model.Mode.GUIDED), model.arm,
+                        lambda s: model.takeoff(s, 10.0)):
+            result = command(s)
+            assert result.refused is None, result.refused
+            s = result.state
+        for _ in range(600):
+            s = model.step(s, model.DEFAULT_PARAMS, 0.02)
+        states.append(s)
+    progress = [Progress(), Progress()]
+    memory = [ControllerMemory(), ControllerMemory()]
+    commands: list[list[tuple[float, float]]] = [[], []]
+    min_d = math.inf
+    for k in range(int(steps_s * 50)):
+        t = k * 0.02
+        if k % 5 == 0:
+            for i in (0, 1):
+                me, it = states[i], states[1 - i]
+                o = OwnState(me.north_m, me.east_m, me.down_m, me.vn_m_s, me.ve_m_s, me.vd_m_s)
+                n = NeighborState(1 - i, it.north_m, it.east_m, it.down_m, it.vn_m_s, it.ve_m_s, it.vd_m_s, 0.0)
+                out = tick.step(tick.TickInput(t, o, (n,), progress[i], memory[i]), plans[i], params, i)
+                progress[i], memory[i] = out.progress, out.memory
+                commands[i].append((out.command.north_m_s, out.command.east_m_s))
+                states[i] = model.set_velocity_setpoint(me, out.command.north_m_s, out.command.east_m_s,
+                                                        out.command.down_m_s).state
+        states = [model.step(s, model.DEFAULT_PARAMS, 0.02) for s in states]
+        min_d = min(min_d, math.hypot(states[0].north_m - states[1].north_m, states[0].east_m - states[1].east_m))
+    return states, progress, commands, min_d
+
+
+def test_closed_loop_head_on_passes_without_limit_cycles():
+    states, progress, commands, min_d = _fly_pair(SAFE)
+    assert all(p.index == 1 for p in progress)  # both reached their waypoint: no deadlock
+    assert min_d > 15.0
+    for cmds in commands:
+        # No chatter: the commanded velocity never reverses from one tick to the next.
+        for (a_n, a_e), (b_n, b_e) in zip(cmds, cmds[1:]):
+            if math.hypot(a_n, a_e) > 1.0 and math.hypot(b_n, b_e) > 1.0:
+                cos = (a_n * b_n + a_e * b_e) / (math.hypot(a_n, a_e) * math.hypot(b_n, b_e))
+                assert cos > math.cos(math.radians(30))
+        # Settles at the goal: the last second of commands is (nearly) still.
+        assert all(math.hypot(n, e) < 0.8 for n, e in cmds[-10:])
+
+
+def test_paper_preset_loses_separation_in_the_same_closed_loop():
+    # The gating finding: as the two slow each other down, eq. 2's gate closes (the neighbour's
+    # speed falls below d / timeToReact), repulsion vanishes and they creep together.
+    _, _, _, min_d = _fly_pair(PAPER, steps_s=90.0)
+    assert min_d < 15.0
