@@ -1,0 +1,564 @@
+"""ArduPilot telemetry logs (``.tlog``) of vehicles flown without apfd: tracks, separations,
+and what apfd would have commanded.
+
+A tlog is what a ground station (Mission Planner, MAVProxy, QGroundControl) records: each
+MAVLink packet it received, after an 8-byte big-endian timestamp (microseconds since the
+Unix epoch, the ground station's clock). One tlog may hold several vehicles (one system id
+each), or each vehicle has its own tlog; both are read the same way and merged by system
+id (a packet seen in two tlogs counts once).
+
+What is reconstructed, from ``GLOBAL_POSITION_INT`` only:
+
+* each vehicle's track: the tlog timestamp, lat/lon, AMSL altitude (for geometry: the
+  vehicles' homes may lie at different heights) and the altitude above home (only to tell
+  whether it is airborne: above :data:`AIRBORNE_REL_ALT_M`), and the NED velocity;
+  positions in NED about the first position in the logs;
+* separations: per pair, the minimum 3-D and horizontal distance while both are airborne,
+  between samples too (straight lines between samples, exact closest approach), and the
+  distance over time;
+* what apfd would have commanded, per vehicle, at ``rate_hz`` while it is airborne: its own
+  state is its latest sample (as the daemon's telemetry cache holds it), its neighbours the
+  other vehicles' latest samples with their ages (up to ``neighbor_timeout_s``, as the
+  neighbour table would), as cooperative apfd vehicles: "as if every vehicle had run apfd".
+  It is open loop: the vehicles flew what they flew. The mission target is ``none`` by
+  default, so the command is the avoidance velocity alone (zero when apfd would not have
+  reacted; the vertical part is 0); ``last`` gives each vehicle its final position as the
+  waypoint, so the command is what apfd would have flown towards it.
+
+Clocks: the ground station's timestamps put all vehicles on one clock. With several tlogs
+from several ground stations, those clocks must agree (NTP), or separations are off by the
+clock difference times the speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from apfd import tick
+from apfd.apf import ApfParams, ControllerMemory, Target
+from apfd.geo import GeoOrigin
+from apfd.mission import Mission, Progress
+from apfd.state import NeighborState, OwnState
+
+AIRBORNE_REL_ALT_M = 1.0  # above home: in the air
+GAP_S = 2.0  # no sample for this long: the track has a hole, nothing is interpolated across
+TELEMETRY_TIMEOUT_S = 1.0  # as safety.telemetry_timeout_s: no fresh own position, no tick
+NEIGHBOR_TIMEOUT_S = 3.0  # as beacon.neighbor_timeout_s
+GCS_SYSIDS = frozenset({255})  # ground stations: never a vehicle
+
+
+class TlogError(ValueError):
+    """A tlog that cannot be used (missing, no positions, one vehicle only)."""
+
+
+@dataclass
+class Track:
+    """One vehicle's GLOBAL_POSITION_INT samples, in time order."""
+
+    sysid: int
+    t_s: list[float] = field(default_factory=list)  # tlog timestamp, Unix seconds
+    lat_deg: list[float] = field(default_factory=list)
+    lon_deg: list[float] = field(default_factory=list)
+    alt_m: list[float] = field(default_factory=list)  # AMSL
+    rel_alt_m: list[float] = field(default_factory=list)  # above home
+    vel: list[tuple[float, float, float]] = field(default_factory=list)  # NED m/s
+    ned: list[tuple[float, float, float]] = field(default_factory=list)  # filled by build()
+    duplicates: int = 0
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def airborne(self, k: int) -> bool:
+        return self.rel_alt_m[k] > AIRBORNE_REL_ALT_M
+
+    def latest(self, t: float) -> int | None:
+        """Index of the latest sample at or before ``t``."""
+        k = bisect.bisect_right(self.t_s, t) - 1
+        return k if k >= 0 else None
+
+
+def _mavutil():
+    # pymavlink's MAVLink-1 parser skips MAVLink-2 packets; the MAVLink-2 one reads both.
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
+        mavutil.set_dialect("ardupilotmega")
+    return mavutil
+
+
+def read(paths: Sequence[str | Path], on_progress: Callable[[float, str], None] | None = None) -> dict[int, Track]:
+    """Every vehicle's track from one or more tlogs, merged by system id.
+
+    A packet seen twice (the same vehicle in two ground stations' tlogs) is kept once. A
+    torn end (the ground station killed mid-write) is simply the end.
+    """
+    mavutil = _mavutil()
+    tracks: dict[int, Track] = {}
+    seen: set[tuple] = set()
+    samples: dict[int, list[tuple]] = {}
+    for i, path in enumerate(paths):
+        p = Path(path)
+        if not p.is_file():
+            raise TlogError(f"{p}: no such file")
+        conn = mavutil.mavlink_connection(str(p), dialect="ardupilotmega", robust_parsing=True)
+        try:
+            n = 0
+            while True:
+                msg = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=False)
+                if msg is None:
+                    break
+                n += 1
+                if on_progress is not None and n % 500 == 0:
+                    on_progress((i + conn.percent / 100.0) / len(paths), f"reading {p.name}")
+                sysid = msg.get_srcSystem()
+                if sysid in GCS_SYSIDS:
+                    continue
+                key = (sysid, msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz)
+                if key in seen:
+                    tracks.setdefault(sysid, Track(sysid)).duplicates += 1
+                    continue
+                seen.add(key)
+                tracks.setdefault(sysid, Track(sysid))
+                samples.setdefault(sysid, []).append(
+                    (float(msg._timestamp), msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                     msg.relative_alt * 1e-3, (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)))
+        finally:
+            conn.close()
+    for sysid, rows in samples.items():
+        rows.sort(key=lambda r: r[0])
+        tr = tracks[sysid]
+        for t, lat, lon, alt, rel, vel in rows:
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0) or (lat == 0.0 and lon == 0.0):
+                continue  # no fix yet: ArduPilot sends zeros
+            tr.t_s.append(t)
+            tr.lat_deg.append(lat)
+            tr.lon_deg.append(lon)
+            tr.alt_m.append(alt)
+            tr.rel_alt_m.append(rel)
+            tr.vel.append(vel)
+    return {sid: tr for sid, tr in sorted(tracks.items()) if len(tr)}
+
+
+def build(tracks: dict[int, Track]) -> GeoOrigin:
+    """NED positions about the first position of all: fills every ``Track.ned``."""
+    if not tracks:
+        raise TlogError("no GLOBAL_POSITION_INT with a position fix in the tlog(s)")
+    first = min(tracks.values(), key=lambda tr: tr.t_s[0])
+    origin = GeoOrigin(first.lat_deg[0], first.lon_deg[0], first.alt_m[0])
+    for tr in tracks.values():
+        tr.ned = [origin.to_ned(la, lo, al) for la, lo, al in zip(tr.lat_deg, tr.lon_deg, tr.alt_m)]
+    return origin
+
+
+# --------------------------------------------------------------------------------------
+# Separations
+
+@dataclass
+class Grid:
+    """All tracks on one time grid (numpy arrays vehicles x samples; NaN where absent)."""
+
+    ids: list[int]
+    t_s: Any  # absolute Unix seconds
+    north: Any
+    east: Any
+    down: Any
+    airborne: Any
+
+
+def grid(tracks: dict[int, Track], rate_hz: float) -> Grid:
+    import numpy as np
+
+    ids = sorted(tracks)
+    t0 = min(tr.t_s[0] for tr in tracks.values())
+    t1 = max(tr.t_s[-1] for tr in tracks.values())
+    n = int(math.floor((t1 - t0) * rate_hz + 1e-9)) + 1
+    t = t0 + np.arange(n) / rate_hz
+    shape = (len(ids), n)
+    north, east, down = np.full(shape, np.nan), np.full(shape, np.nan), np.full(shape, np.nan)
+    air = np.zeros(shape, dtype=bool)
+    for row, sid in enumerate(ids):
+        tr = tracks[sid]
+        ts = np.asarray(tr.t_s)
+        ned = np.asarray(tr.ned)
+        rel = np.asarray(tr.rel_alt_m)
+        inside = (t >= ts[0]) & (t <= ts[-1])
+        hi = np.clip(np.searchsorted(ts, t, side="left"), 0, len(ts) - 1)
+        lo = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 1)
+        no_gap = (ts[hi] - ts[lo]) <= GAP_S
+        ok = inside & no_gap
+        for arr, col in ((north, 0), (east, 1), (down, 2)):
+            arr[row, ok] = np.interp(t[ok], ts, ned[:, col])
+        air[row] = ok & (rel[lo] > AIRBORNE_REL_ALT_M) & (rel[hi] > AIRBORNE_REL_ALT_M)
+    return Grid(ids, t, north, east, down, air)
+
+
+def _closest(dn, de, dd):
+    """Closest approach within each interval between samples (straight lines), per sample."""
+    import numpy as np
+
+    p0n, p0e, p0d = dn[:-1], de[:-1], dd[:-1]
+    vn, ve, vd = dn[1:] - p0n, de[1:] - p0e, dd[1:] - p0d
+    a = vn * vn + ve * ve + vd * vd
+    b = p0n * vn + p0e * ve + p0d * vd
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tau = np.where(a > 0.0, np.clip(-b / a, 0.0, 1.0), 0.0)
+    cn, ce, cd = p0n + tau * vn, p0e + tau * ve, p0d + tau * vd
+    return np.sqrt(cn * cn + ce * ce + cd * cd), tau
+
+
+@dataclass
+class Pair:
+    a: int
+    b: int
+    min_distance_m: float | None  # 3-D, both airborne
+    t_min_s: float | None  # since the logs' first sample
+    min_horizontal_m: float | None
+    t_min_horizontal_s: float | None
+
+
+def pairs(g: Grid, t0: float) -> list[Pair]:
+    """Per pair of vehicles: the closest approach while both were airborne."""
+    import numpy as np
+
+    out = []
+    for i in range(len(g.ids)):
+        for j in range(i + 1, len(g.ids)):
+            both = g.airborne[i] & g.airborne[j]
+            valid = both[:-1] & both[1:]
+            res: list[float | None] = []
+            for dd in (g.down[j] - g.down[i], np.zeros_like(g.down[i])):
+                if not valid.any():
+                    res += [None, None]
+                    continue
+                d, tau = _closest(g.north[j] - g.north[i], g.east[j] - g.east[i], dd)
+                d = np.where(valid, d, np.inf)
+                k = int(np.argmin(d))
+                dt = g.t_s[k + 1] - g.t_s[k]
+                res += [float(d[k]), float(g.t_s[k] + tau[k] * dt - t0)]
+            out.append(Pair(g.ids[i], g.ids[j], res[0], res[1], res[2], res[3]))
+    return out
+
+
+def pair_series(g: Grid, i: int, j: int):
+    """Sampled 3-D distance between rows i and j (NaN unless both airborne)."""
+    import numpy as np
+
+    d = np.sqrt((g.north[i] - g.north[j]) ** 2 + (g.east[i] - g.east[j]) ** 2 + (g.down[i] - g.down[j]) ** 2)
+    return np.where(g.airborne[i] & g.airborne[j], d, np.nan)
+
+
+# --------------------------------------------------------------------------------------
+# What apfd would have commanded
+
+@dataclass
+class VehicleReplay:
+    sysid: int
+    ticks: int = 0
+    avoiding_ticks: int = 0
+    t_rel_s: list[float] = field(default_factory=list)
+    command: list[tuple[float, float, float]] = field(default_factory=list)
+    avoiding: list[bool] = field(default_factory=list)
+    nearest: list[tuple[int | None, float]] = field(default_factory=list)  # (id, horizontal m)
+    max_command_m_s: float = 0.0
+    t_max_command_s: float | None = None
+    max_repulsion_m_s: float = 0.0
+    intervals: list[tuple[float, float, list[int], float]] = field(default_factory=list)
+    # (start, end, neighbour ids gated in, closest horizontal distance in it)
+
+
+def _neighbor(tr: Track, k: int, t: float) -> NeighborState:
+    n, e, d = tr.ned[k]
+    vn, ve, vd = tr.vel[k]
+    return NeighborState(tr.sysid, n, e, d, vn, ve, vd, t - tr.t_s[k], "beacon")
+
+
+def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "none", rate_hz: float = 10.0,
+                   neighbor_timeout_s: float = NEIGHBOR_TIMEOUT_S, avoid: bool = True,
+                   on_progress: Callable[[float, str], None] | None = None) -> dict[int, VehicleReplay]:
+    """Run :func:`apfd.tick.step` for every vehicle at ``rate_hz`` while it is airborne.
+
+    Each vehicle's controller memory and mission progress are carried from tick to tick, as
+    the daemon does while it commands; the positions are the recorded ones (open loop).
+    """
+    t0 = min(tr.t_s[0] for tr in tracks.values())
+    period = 1.0 / rate_hz
+    out: dict[int, VehicleReplay] = {}
+    for vi, (sid, tr) in enumerate(sorted(tracks.items())):
+        vr = out[sid] = VehicleReplay(sid)
+        if target == "last":
+            n, e, d = tr.ned[-1]
+            plan = Mission((Target(n, e, d),), 1.0)
+        else:
+            plan = Mission((), 1.0)
+        memory, progress = ControllerMemory(), Progress()
+        others = [o for o in tracks.values() if o.sysid != sid]
+        n_ticks = int(math.floor((tr.t_s[-1] - tr.t_s[0]) * rate_hz)) + 1
+        open_iv: list[Any] | None = None
+        for i in range(n_ticks):
+            t = tr.t_s[0] + i * period
+            if on_progress is not None and i % 2000 == 0:
+                on_progress((vi + i / n_ticks) / len(tracks), f"apfd on vehicle {sid}")
+            k = tr.latest(t)
+            if k is None or t - tr.t_s[k] > TELEMETRY_TIMEOUT_S or not tr.airborne(k):
+                if open_iv is not None:
+                    vr.intervals.append(tuple(open_iv))  # type: ignore[arg-type]
+                    open_iv = None
+                continue
+            n, e, d = tr.ned[k]
+            own = OwnState(n, e, d, *tr.vel[k])
+            neighbors = []
+            for o in (others if avoid else ()):
+                ko = o.latest(t)
+                if ko is not None and t - o.t_s[ko] <= neighbor_timeout_s:
+                    neighbors.append(_neighbor(o, ko, t))
+            res = tick.step(tick.TickInput(t, own, tuple(neighbors), progress, memory), plan, params, sid)
+            memory, progress = res.memory, res.progress
+            c = res.command
+            t_rel = t - t0
+            vr.ticks += 1
+            vr.t_rel_s.append(t_rel)
+            vr.command.append((c.north_m_s, c.east_m_s, c.down_m_s))
+            diag = res.diagnostics
+            av = diag.avoiding
+            vr.avoiding.append(av)
+            near = min(((x.sender_id, math.hypot(n - x.north_m, e - x.east_m)) for x in neighbors),
+                       key=lambda p: p[1], default=(None, math.inf))
+            vr.nearest.append(near)
+            speed = math.hypot(c.north_m_s, c.east_m_s)
+            if speed > vr.max_command_m_s:
+                vr.max_command_m_s, vr.t_max_command_s = speed, t_rel
+            vr.max_repulsion_m_s = max(vr.max_repulsion_m_s, math.hypot(*diag.repulsion_sum))
+            if av:
+                vr.avoiding_ticks += 1
+                gated = [x.sender_id for x in diag.neighbors if x.gated_in]
+                if open_iv is None:
+                    open_iv = [t_rel, t_rel + period, sorted(gated), near[1]]
+                else:
+                    open_iv[1] = t_rel + period
+                    open_iv[2] = sorted(set(open_iv[2]) | set(gated))
+                    open_iv[3] = min(open_iv[3], near[1])
+            elif open_iv is not None:
+                vr.intervals.append(tuple(open_iv))  # type: ignore[arg-type]
+                open_iv = None
+        if open_iv is not None:
+            vr.intervals.append(tuple(open_iv))  # type: ignore[arg-type]
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Report, plots, command
+
+def _r(x: Any, nd: int = 3) -> Any:
+    if isinstance(x, float):
+        return round(x, nd) if math.isfinite(x) else None
+    return x
+
+
+def summary(paths: Sequence[str | Path], tracks: dict[int, Track], origin: GeoOrigin, prs: list[Pair],
+            reps: dict[int, VehicleReplay], params: ApfParams, sets: Sequence[str], target: str,
+            rate_hz: float) -> dict[str, Any]:
+    t0 = min(tr.t_s[0] for tr in tracks.values())
+    period = 1.0 / rate_hz
+    vehicles = []
+    for sid, tr in tracks.items():
+        vr = reps[sid]
+        airborne = [k for k in range(len(tr)) if tr.airborne(k)]
+        speeds = [math.hypot(v[0], v[1]) for v in tr.vel]
+        first_av = next((t for t, a in zip(vr.t_rel_s, vr.avoiding) if a), None)
+        vehicles.append({
+            "sysid": sid, "samples": len(tr), "duplicates_dropped": tr.duplicates,
+            "first_t_s": _r(tr.t_s[0] - t0), "last_t_s": _r(tr.t_s[-1] - t0),
+            "airborne_from_s": _r(tr.t_s[airborne[0]] - t0) if airborne else None,
+            "airborne_to_s": _r(tr.t_s[airborne[-1]] - t0) if airborne else None,
+            "max_speed_m_s": _r(max(speeds)),
+            "apfd": {
+                "ticks": vr.ticks, "avoiding_ticks": vr.avoiding_ticks,
+                "avoiding_s": _r(vr.avoiding_ticks * period),
+                "first_avoiding_t_s": _r(first_av),
+                "avoiding_intervals": [{"from_s": _r(a), "to_s": _r(b), "neighbors": ids, "closest_m": _r(d)}
+                                       for a, b, ids, d in vr.intervals],
+                "max_command_m_s": _r(vr.max_command_m_s), "t_max_command_s": _r(vr.t_max_command_s),
+                "max_repulsion_m_s": _r(vr.max_repulsion_m_s),
+            },
+        })
+    dists = [p.min_distance_m for p in prs if p.min_distance_m is not None]
+    return {
+        "tool": "apfd-replay", "source": "tlog", "files": [str(p) for p in paths], "set": list(sets),
+        "params": dataclasses.asdict(params), "target": target, "rate_hz": rate_hz,
+        "origin": {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg, "alt_m": origin.alt_m},
+        "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0)),
+        "vehicles": vehicles,
+        "pairs": [{k: _r(v) for k, v in dataclasses.asdict(p).items()} for p in prs],
+        "min_separation_m": _r(min(dists)) if dists else None,
+    }
+
+
+def format_summary(doc: dict[str, Any]) -> str:
+    def f(x: Any, nd: int = 2) -> str:
+        return "-" if x is None else f"{x:.{nd}f}"
+
+    lines = [f"apfd-replay: {len(doc['vehicles'])} vehicles from {len(doc['files'])} tlog(s), start "
+             f"{doc['start_utc']}; apfd preset {doc['params']['preset']}, target {doc['target']}"
+             + (f", {' '.join(doc['set'])}" if doc["set"] else "")]
+    lines.append(f"{'sysid':>5} {'samples':>7} {'airborne_s':>14} {'max_v':>6} {'ticks':>6} "
+                 f"{'avoiding_s':>10} {'first_at_s':>10} {'max_cmd':>7}")
+    for v in doc["vehicles"]:
+        a = v["apfd"]
+        air = f"{f(v['airborne_from_s'], 0)}-{f(v['airborne_to_s'], 0)}"
+        lines.append(f"{v['sysid']:>5} {v['samples']:>7} {air:>14} {f(v['max_speed_m_s'], 1):>6} {a['ticks']:>6} "
+                     f"{f(a['avoiding_s'], 1):>10} {f(a['first_avoiding_t_s'], 1):>10} "
+                     f"{f(a['max_command_m_s'], 1):>7}")
+        for iv in a["avoiding_intervals"][:8]:
+            lines.append(f"      avoiding t+{f(iv['from_s'], 1)}-{f(iv['to_s'], 1)} s from {iv['neighbors']}, "
+                         f"closest {f(iv['closest_m'], 1)} m")
+        if len(a["avoiding_intervals"]) > 8:
+            lines.append(f"      ... {len(a['avoiding_intervals']) - 8} more")
+    lines.append("pairs (both airborne):")
+    for p in doc["pairs"]:
+        lines.append(f"  {p['a']:>3} - {p['b']:<3} min 3-D {f(p['min_distance_m'])} m at t+{f(p['t_min_s'], 1)} s, "
+                     f"horizontal {f(p['min_horizontal_m'])} m")
+    lines.append(f"min separation {f(doc['min_separation_m'])} m")
+    return "\n".join(lines)
+
+
+def plot(g: Grid, tracks: dict[int, Track], reps: dict[int, VehicleReplay], out_dir: Path) -> list[Path]:
+    """tlog-trajectory.png, tlog-speed.png, tlog-distance.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = g.t_s[0]
+    paths = []
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    for k, (sid, tr) in enumerate(sorted(tracks.items())):
+        ned = np.asarray(tr.ned)
+        ax.plot(ned[:, 1], ned[:, 0], lw=1.3, color=f"C{k}", label=f"sysid {sid}")
+        ax.plot(ned[0, 1], ned[0, 0], "o", color=f"C{k}")
+        vr = reps[sid]
+        av = [i for i, a in enumerate(vr.avoiding) if a]
+        if av:
+            at = [vr.t_rel_s[i] + t0 for i in av]
+            ax.plot(np.interp(at, tr.t_s, ned[:, 1]), np.interp(at, tr.t_s, ned[:, 0]), ".", ms=2,
+                    color="tab:red")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.set_title("tlog trajectories (o first sample; red: apfd would have been avoiding)", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(out_dir / "tlog-trajectory.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7.0, 3.6))
+    for k, (sid, tr) in enumerate(sorted(tracks.items())):
+        ax.plot(np.asarray(tr.t_s) - t0, [math.hypot(v[0], v[1]) for v in tr.vel], lw=1.2, color=f"C{k}",
+                label=f"sysid {sid} measured")
+        vr = reps[sid]
+        if vr.ticks:
+            ax.plot(vr.t_rel_s, [math.hypot(c[0], c[1]) for c in vr.command], lw=0.9, ls=":", color=f"C{k}",
+                    label=f"sysid {sid} apfd command")
+    ax.set_xlabel("time since first sample (s)")
+    ax.set_ylabel("horizontal speed (m/s)")
+    ax.grid(True, alpha=0.3)
+    ax.set_title("speed vs time (dotted: what apfd would have commanded)", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(out_dir / "tlog-speed.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7.0, 3.6))
+    for i in range(len(g.ids)):
+        for j in range(i + 1, len(g.ids)):
+            ax.plot(g.t_s - t0, pair_series(g, i, j), lw=1.2, label=f"{g.ids[i]} - {g.ids[j]}")
+    for k, (sid, vr) in enumerate(sorted(reps.items())):
+        for a, b, _, _ in vr.intervals:
+            ax.axvspan(a, b, ymin=0.02 * k, ymax=0.02 * k + 0.04, color=f"C{k}", alpha=0.6, lw=0)
+    ax.axhline(15.0, color="red", ls="--", lw=1.0, label="separation 15 m")
+    ax.set_xlabel("time since first sample (s)")
+    ax.set_ylabel("3-D distance (m)")
+    ax.set_ylim(bottom=0)
+    ax.grid(True, alpha=0.3)
+    ax.set_title("distance between each pair (bars: when apfd on each vehicle would have been avoiding)",
+                 fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(out_dir / "tlog-distance.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def analyse(paths: Sequence[str | Path], params: ApfParams, sets: Sequence[str] = (), target: str = "none",
+            rate_hz: float = 10.0, avoid: bool = True, on_progress: Callable[[float, str], None] | None = None):
+    """Read, reconstruct, compare: (summary dict, tracks, grid, per-vehicle replays)."""
+    if target not in ("none", "last"):
+        raise TlogError(f"target {target!r}: expected none or last")
+    if not 1.0 <= rate_hz <= 100.0:
+        raise TlogError(f"rate {rate_hz!r} Hz: expected 1..100")
+    tracks = read(paths, on_progress)
+    origin = build(tracks)
+    if len(tracks) < 2:
+        raise TlogError(f"only one vehicle (system id {', '.join(map(str, tracks))}) in the tlog(s): "
+                        "separations need two or more")
+    g = grid(tracks, rate_hz)
+    prs = pairs(g, float(g.t_s[0]))
+    reps = counterfactual(tracks, params, target, rate_hz, avoid=avoid, on_progress=on_progress)
+    return summary(paths, tracks, origin, prs, reps, params, sets, target, rate_hz), tracks, g, reps
+
+
+def write_csv(reps: dict[int, VehicleReplay], path: Path) -> None:
+    import csv
+
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["sysid", "t_rel_s", "cmd_n", "cmd_e", "cmd_d", "avoiding", "nearest_id", "nearest_m"])
+        for sid, vr in sorted(reps.items()):
+            for t, c, a, (nid, d) in zip(vr.t_rel_s, vr.command, vr.avoiding, vr.nearest):
+                w.writerow([sid, repr(t), *map(repr, c), int(a), "" if nid is None else nid,
+                            "" if not math.isfinite(d) else repr(d)])
+
+
+def run_cli(args: argparse.Namespace, paths: list[str]) -> int:
+    """``apfd-replay FILE.tlog ...`` (called by :func:`apfd.replay.main`)."""
+    from apfd import config as config_mod
+    from apfd import replay
+
+    sets = list(args.set)
+    base = config_mod.ApfConfig()
+    cf = replay.counterfactual_params(base.params(), sets)  # the daemon's defaults, then --set
+    size = sum(Path(p).stat().st_size for p in paths if Path(p).is_file())
+    bar = replay._progress_for(args, size)
+    try:
+        doc, tracks, g, reps = analyse(paths, cf.params, sets, args.target, args.rate_hz, cf.avoid,
+                                       on_progress=lambda frac, label: bar.update(frac, 1.0, label))
+    except TlogError as exc:
+        raise replay.ReplayError(str(exc)) from None
+    finally:
+        bar.close()
+    print(format_summary(doc))
+    if args.plot:
+        written = plot(g, tracks, reps, Path(args.plot))
+        doc["plots"] = [str(p) for p in written]
+        print(f"plots: {', '.join(str(p) for p in written)}")
+    if args.csv:
+        write_csv(reps, Path(args.csv))
+    if args.json:
+        replay._write_json(doc, args.json)
+    return replay.EXIT_OK
