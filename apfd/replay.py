@@ -219,8 +219,20 @@ def iter_records(run: RunLog, counts: ReadCounts,
 # ---------------------------------------------------------------------------------------
 # Parameters: as recorded, and with --set
 
+def missing_params(start: dict) -> list[str]:
+    """Parameters this apfd has that the log does not record (an older log): defaults used."""
+    raw = start.get("params")
+    names = [f.name for f in dataclasses.fields(ApfParams)]
+    return [n for n in names if isinstance(raw, dict) and n not in raw]
+
+
 def recorded_params(start: dict) -> ApfParams:
-    """The controller parameters the flight ran with, from its start record."""
+    """The controller parameters the flight ran with, from its start record.
+
+    A parameter the log lacks (the log is older than this apfd) takes its default; the
+    replay reports it (``params_missing_in_log``): bit-exactness then holds only if the
+    default does what the older version did.
+    """
     raw = start.get("params")
     if not isinstance(raw, dict):
         raise ReplayError("start record has no controller parameters (params)")
@@ -445,6 +457,7 @@ class RunReplay:
             "files": [str(f.path) for f in self.run.files],
             "mode": self.run.start.get("mode"),
             "params": dataclasses.asdict(self.params),
+            "params_missing_in_log": missing_params(self.run.start),
             "mission": None if self.plan is None else {
                 "waypoints": [[w.north_m, w.east_m, w.down_m] for w in self.plan.waypoints],
                 "arrival_radius_m": self.plan.arrival_radius_m},
@@ -674,6 +687,9 @@ def format_run(rep: RunReplay) -> str:
         extra.append(f"{rep.counts.torn_lines} torn last line skipped")
     if rep.counts.garbled_lines:
         extra.append(f"{rep.counts.garbled_lines} garbled line(s) skipped")
+    if s["params_missing_in_log"]:
+        lines.append(f"  note: the log predates parameter(s) {', '.join(s['params_missing_in_log'])}: "
+                     "replayed with their defaults")
     lines.append(f"  ticks {rep.ticks}  duration {_f(rep.duration_s, 1)} s  period {rep.period_s * 1000:.1f} ms"
                  f"  in control {_f(s['in_control_s'], 1)} s" + (f"  ({'; '.join(extra)})" if extra else ""))
     verdict = "yes" if rep.bit_exact else ("NO" if rep.ticks else "- (no ticks)")
@@ -689,8 +705,10 @@ def format_run(rep: RunReplay) -> str:
     lines.append(f"  avoiding (in control): recorded {_f(s['avoiding_s'], 1)} s"
                  + (f", counterfactual {_f(cf['avoiding_s'], 1)} s" if cf else ""))
     if cf:
-        changed = ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in cf["changed_params"].items()) or "none"
-        lines.append(f"  counterfactual ({' '.join(cf['set'])}): parameters changed: {changed}")
+        changed = ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in cf["changed_params"].items())
+        if not cf["avoid"]:
+            changed = ", ".join(filter(None, [changed, "avoid false (neighbours ignored)"]))
+        lines.append(f"  counterfactual ({' '.join(cf['set'])}): changed: {changed or 'nothing'}")
         lines.append(f"    commands changed on {cf['changed_ticks']}/{rep.ticks} ticks; max difference "
                      f"{_f(cf['max_command_diff_m_s'])} m/s at t+{_f(cf['t_max_command_diff_s'], 1)} s")
         fc = rep.cf_first_change
@@ -742,6 +760,22 @@ def _plot_prefix(rep: RunReplay, reps: Sequence[RunReplay]) -> str:
     return f"uav{rep.run.vehicle_id}" if len(same) == 1 else f"uav{rep.run.vehicle_id}-{rep.run.name}"
 
 
+def _state_changes(ser: Series) -> list[tuple[float, str]]:
+    """(time, state) at the first tick of each new supervisor state."""
+    out = []
+    for i, st in enumerate(ser.state):
+        if i == 0 or st != ser.state[i - 1]:
+            out.append((ser.t_rel_s[i], st))
+    return out
+
+
+def _mark_states(ax, ser: Series) -> None:
+    for t, st in _state_changes(ser):
+        ax.axvline(t, color="grey", lw=0.6, ls=":")
+        ax.annotate(st, (t, 1.0), xycoords=("data", "axes fraction"), rotation=90, fontsize=6,
+                    va="top", ha="right", color="grey")
+
+
 def plot_run(rep: RunReplay, out_dir: Path, prefix: str) -> list[Path]:
     """Trajectory, speed and neighbour distance PNGs of one replayed run."""
     import matplotlib
@@ -783,6 +817,7 @@ def plot_run(rep: RunReplay, out_dir: Path, prefix: str) -> list[Path]:
     if cf:
         ax.plot(t, [math.hypot(c[0], c[1]) for c in ser.counterfactual], lw=1.0, ls=":",
                 label="commanded (counterfactual)")
+    _mark_states(ax, ser)
     ax.set_xlabel("time since first tick (s)")
     ax.set_ylabel("horizontal speed (m/s)")
     ax.grid(True, alpha=0.3)
@@ -801,12 +836,13 @@ def plot_run(rep: RunReplay, out_dir: Path, prefix: str) -> list[Path]:
     for a, b in rep.cf_avoiding_intervals:
         ax.axvspan(a, b, ymin=0.0, ymax=0.06, color="tab:purple", alpha=0.5, lw=0)
     ax.axhline(15.0, color="red", ls="--", lw=1.0, label="separation 15 m")
+    _mark_states(ax, ser)
     ax.set_xlabel("time since first tick (s)")
     ax.set_ylabel("horizontal distance (m)")
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
-    shade = "shaded: avoiding (recorded)" + (", bar: counterfactual" if cf else "")
-    ax.set_title(f"{title}: distance to each neighbour ({shade})", fontsize=9)
+    shade = "shaded: avoiding (recorded)" + ("; bar: avoiding (counterfactual)" if cf else "")
+    ax.set_title(f"{title}: distance to each neighbour\n{shade}", fontsize=9)
     if ser.neighbors:
         ax.legend(fontsize=8)
     fig.tight_layout()
