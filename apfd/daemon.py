@@ -2,24 +2,28 @@
 
 A few long-lived tasks under one ``asyncio.TaskGroup``, each owning one thing:
 
-- ``supervise``: connects, waits for GPS, takes off, and runs the action of each state the
-  table in :mod:`apfd.supervisor` moves to (one action task at a time; a new state cancels
-  the old action);
-- ``control``: the fixed-rate tick on the monotonic clock (lateness measured): reads the
-  telemetry cache and the neighbour table, runs :func:`apfd.tick.step`, sends the command
-  while the state says so, logs every input and output, and turns what it sees (mode
-  changes, link loss, GPS loss, landing) into events;
+- ``supervise``: connects, starts the beacon transport, then watches the link: it
+  re-requests the telemetry streams after a reconnect, and whenever telemetry goes stale
+  while the autopilot is still there (an autopilot reboot can be too short for MAVSDK to
+  report a disconnect, but it leaves every stream off);
+- ``control``: the fixed-rate tick on the monotonic clock (lateness measured): turns what
+  telemetry shows into events for the table in :mod:`apfd.supervisor` (:meth:`_observe`,
+  the only place that does), reads the neighbour table, runs :func:`apfd.tick.step`, sends
+  the command while the state says so and logs every input and output;
 - ``beacon_send``: our beacon at ``beacon.rate_hz``; received beacons arrive by callback.
 
-A thread watchdog, independent of the loop, stops MAVSDK's setpoint stream if the loop
-stalls (MAVSDK re-sends the last setpoint from its own thread forever). Shutdown is one
-path (:meth:`Daemon._shutdown`) for SIGTERM, errors and mission end alike.
+On entering a state the daemon runs that state's action (one action task at a time; a new
+state cancels the old action). A thread watchdog, independent of the loop, ends MAVSDK's
+setpoint stream if the loop stalls (MAVSDK re-sends the last setpoint from its own thread
+forever). Shutdown is one path (:meth:`Daemon._shutdown`) for SIGTERM, errors and mission
+end alike. docs/safety.md lists every failsafe with the test that proves it.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import math
 import os
 import signal
@@ -46,30 +50,51 @@ EXIT_OK, EXIT_FAILED, EXIT_REFUSED = 0, 1, 2
 ZERO = VelocityCommand(0.0, 0.0, 0.0)
 ADSB_ID_BASE = 1_000_000  # ADS-B traffic ids live above every beacon sender id
 ADSB_TIMEOUT_S = 10.0
-# Modes the vehicle should show in each state (MAVSDK's names for ArduCopter's modes).
+# Modes the vehicle should show in each state (MAVSDK's names for ArduCopter's modes:
+# GUIDED -> OFFBOARD, BRAKE/LOITER -> HOLD). Any other mode is the pilot's (or the
+# autopilot's own failsafe's): we yield.
 EXPECTED_MODES: dict[State, frozenset[str]] = {
     State.TAKING_OFF: frozenset({"OFFBOARD", "TAKEOFF"}),
     State.AVOIDING: frozenset({"OFFBOARD"}),
     State.HOLDING: frozenset({"HOLD", "OFFBOARD"}),
+    State.GPS_HOLD: frozenset({"HOLD", "OFFBOARD"}),
+    State.FAILSAFE: frozenset({"HOLD", "OFFBOARD"}),
     State.LANDING: frozenset({"LAND"}),
 }
+OUR_MODES = frozenset({"OFFBOARD", "HOLD"})  # after a link loss: still ours, or taken over
 MODE_SETTLE_S = 3.0  # a commanded mode shows in HEARTBEAT within this (MAVSDK note)
+STALE_TICKS = 2  # telemetry stale on this many ticks in a row = link lost
+LATE_TICK_S = 0.5  # a tick this late follows a stalled loop: judge telemetry next tick
+STREAM_RETRY_S = 2.0  # re-request streams this often while telemetry is stale
+HOLD_RETRY_S = 1.0  # a refused BRAKE (no GPS) is asked again this often
+GPS_RECOVER_S = 3.0  # GPS good this long before a GPS hold ends
+# Defaults for safety settings the config may not have (yet): see docs/safety.md.
+SAFETY_DEFAULTS = {"max_gps_error_m": 10.0, "min_satellites": 6, "silent_neighbor_memory_s": 30.0}
+REPLAY_MEMORY_S = 3600.0  # high-water marks of forgotten senders are kept this long
 
 
 class Refused(RuntimeError):
-    """A start the daemon refuses (key, log dir): exit code 2, nothing flown."""
+    """A start the daemon refuses (key, log dir, epoch file): exit code 2, nothing flown."""
 
 
 class LoopWatchdog(threading.Thread):
-    """Stops the setpoint stream if the event loop has not ticked for ``timeout_s``."""
+    """Ends the setpoint stream if the event loop has not ticked for ``timeout_s``.
 
-    def __init__(self, vehicle: Vehicle, timeout_s: float) -> None:
+    Checks every ``poll_s`` and fires once the loop has been silent for ``timeout_s -
+    poll_s``, so the stream is stopped at most ``timeout_s`` after the loop's last sign of
+    life. Armed only while we stream setpoints.
+    """
+
+    def __init__(self, vehicle: Vehicle, timeout_s: float, poll_s: float = 0.05) -> None:
         super().__init__(name="apfd-watchdog", daemon=True)
         self.vehicle = vehicle
         self.timeout_s = timeout_s
+        self.poll_s = min(poll_s, timeout_s / 2)
         self.alive_s = time.monotonic()
         self.armed = False  # only while we stream setpoints
-        self.fired = 0
+        self.fired = 0  # fires not yet handled by the loop
+        self.fired_total = 0
+        self.last_silence_s = 0.0  # how long the loop had been silent when it last fired
         self._stop_event = threading.Event()
 
     def feed(self, commanding: bool) -> None:
@@ -77,14 +102,18 @@ class LoopWatchdog(threading.Thread):
         self.armed = commanding
 
     def run(self) -> None:
-        while not self._stop_event.wait(0.1):
-            if self.armed and time.monotonic() - self.alive_s > self.timeout_s:
+        limit_s = self.timeout_s - self.poll_s
+        while not self._stop_event.wait(self.poll_s):
+            silence_s = time.monotonic() - self.alive_s
+            if self.armed and silence_s > limit_s:
                 self.armed = False
-                self.fired += 1
                 try:
                     self.vehicle.stop_stream_now()
                 except Exception:  # nothing may kill the watchdog itself
                     pass
+                self.last_silence_s = silence_s
+                self.fired += 1
+                self.fired_total += 1
 
     def stop(self) -> None:
         self._stop_event.set()
@@ -95,6 +124,7 @@ class Daemon:
         self.cfg = cfg
         self.vehicle: Vehicle = vehicle or MavsdkVehicle(cfg.vehicle.mavlink_system_id)
         self.params = cfg.apf.params()
+        self.safety = {k: getattr(cfg.safety, k, v) for k, v in SAFETY_DEFAULTS.items()}
         self.state = State.CONNECTING
         self.state_since_s = time.monotonic()
         self.switches = {
@@ -105,8 +135,14 @@ class Daemon:
         }
         self.shadow = cfg.safety.mode == "shadow"
         self.passive = cfg.safety.mode == "passive"
+        freshness = cfg.beacon.freshness_s or None
         self.table = NeighborTable(cfg.vehicle.id, timeout_s=cfg.beacon.neighbor_timeout_s,
-                                   max_senders=cfg.beacon.max_neighbors)
+                                   max_senders=cfg.beacon.max_neighbors, max_age_s=freshness,
+                                   remember_s=REPLAY_MEMORY_S)
+        # Silent neighbours: expired while in the air; kept in mind (and fed to the
+        # controller with their growing age) so that the safe preset keeps its caution.
+        self.silent: dict[int, tuple[Beacon, float]] = {}
+        self.keep_silent = self.params.stale_caution_radius_m > 0.0
         self.keyring: beacon_codec.KeyArg = None
         self.receiver: BeaconReceiver | None = None
         self.transport: BeaconTransport | None = None
@@ -117,6 +153,7 @@ class Daemon:
         self.origin: GeoOrigin | None = None
         self.plan: Mission | None = None
         self.progress = Progress()
+        self.progress_file: Path | None = None
         self.memory = ControllerMemory()
         self.last_command = ZERO
         self.epoch = 0
@@ -124,15 +161,21 @@ class Daemon:
         self.lateness_s: list[float] = []
         self.ticks = 0
         self.exit_code = EXIT_OK
-        self._events: asyncio.Queue[Event] = asyncio.Queue()
         self._stop = asyncio.Event()
         self._action_task: asyncio.Task | None = None
         self._mode_settled = False
         self._takeoff_sent = False
+        self._first_decision = True  # the first READY decides: on the ground, or found airborne
+        self._found_airborne = False
         self._stall_requested = False
+        self._stale_ticks = 0
+        self._gps_good_since: float | None = None
+        self._faulted = False
+        self._ready_sent = False
         self._commanding_since: float | None = None  # set while our setpoints steer the vehicle
         self.last_diag_avoiding = False
-        self.counters: dict[str, int] = {"commands_sent": 0, "command_errors": 0}
+        self.counters: dict[str, int] = {"commands_sent": 0, "command_errors": 0, "stream_requests": 0,
+                                         "hold_refused": 0, "neighbors_silent": 0}
 
     # --- start-up checks (exit 2, nothing flown) -----------------------------------------
     def _prepare(self) -> None:
@@ -148,15 +191,25 @@ class Daemon:
         except flightlog.LogDirError as exc:
             raise Refused(str(exc)) from None
         epoch_file = cfg.beacon.epoch_file or str(log_dir / f".epoch-{cfg.vehicle.id}")
-        self.epoch = keys.next_epoch(epoch_file)
+        try:
+            self.epoch = keys.next_epoch(epoch_file)
+        except keys.EpochFileError as exc:
+            raise Refused(str(exc)) from None
+        self.progress_file = log_dir / f".progress-{cfg.vehicle.id}.json"
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         self.flight_log = flightlog.FlightLog(log_dir, f"apfd-{cfg.vehicle.id}-{stamp}-{os.getpid()}",
                                               cfg.log.max_bytes, cfg.log.keep_files, cfg.log.fsync_interval_s)
         self.receiver = BeaconReceiver(self.keyring, self.table)
+        if self.keyring is None:
+            msg = ("beacons are NOT authenticated (no beacon.key_file): anyone on the network can "
+                   "inject positions. Acceptable only for a demo or SITL on loopback.")
+            log.warning("beacons_unauthenticated", detail=msg)
+            print(f"apfd: WARNING: {msg}", flush=True)
         self.flight_log.write("start", {
             "schema": flightlog.SCHEMA, "vehicle_id": cfg.vehicle.id, "epoch": self.epoch,
             "params": _params_record(self.params), "mode": cfg.safety.mode,
             "mission": {"arrival_radius_m": cfg.mission.arrival_radius_m, "altitude_m": cfg.mission.altitude_m},
+            "authenticated": self.keyring is not None, "safety": self.safety,
             "wall_time_s": time.time(), "t_s": time.monotonic(),
         })
 
@@ -214,7 +267,7 @@ class Daemon:
         # Only if we were the ones commanding: after a pilot override the mode is theirs.
         if self._commanding_since is not None and not (self.passive or self.shadow):
             with contextlib.suppress(Exception):
-                await asyncio.wait_for(self.vehicle.stop_offboard(), 5.0)
+                self.vehicle.release_stream()
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self.vehicle.hold(), 5.0)
             log.info("shutdown_hold")
@@ -240,21 +293,34 @@ class Daemon:
         previous, self.state = self.state, target
         self.state_since_s = time.monotonic()
         self._mode_settled = False
+        self._stale_ticks = 0
         log.info("state", state=target.value, previous=previous.value, trigger=event.value)
         self.notifier.status(target.value)
         if self.flight_log is not None:
             self.flight_log.write("state", {"t_s": self.state_since_s, "state": target.value,
-                                            "previous": previous.value, "event": event.value})
+                                            "previous": previous.value, "event": event.value,
+                                            "wall_time_s": time.time()})
+        if target is State.FAILSAFE:
+            self._faulted = True
         if target in COMMANDING:
             self._commanding_since = self.state_since_s
         elif ACTIONS[target] in ("release", "hold", "land"):
             # Stop feeding setpoints right away, before any await: the tick checks the state.
             self._commanding_since = None
+        if target is State.READY and not self._ready_sent:
+            self._ready_sent = True
+            self.notifier.ready(target.value)
         if self._action_task is not None and not self._action_task.done():
             self._action_task.cancel()
         action = ACTIONS[target]
         if action != "none" and target is not State.STOPPED:
             self._action_task = asyncio.get_running_loop().create_task(self._run_action(action, target))
+        if target is State.LANDED:
+            if self._faulted:
+                self.exit_code = EXIT_FAILED
+            if self.cfg.mission.exit_after_landing:
+                log.info("mission_complete_landed")
+                self._stop.set()
 
     async def _run_action(self, action: str, state: State) -> None:
         try:
@@ -264,16 +330,13 @@ class Daemon:
             if action == "arm_and_takeoff":
                 await self._arm_and_takeoff()
             elif action == "start_offboard":
-                await self.vehicle.start_offboard(self.last_command)
+                await self.vehicle.start_offboard(ZERO)
             elif action == "hold":
-                with contextlib.suppress(Exception):
-                    await self.vehicle.stop_offboard()
-                await self.vehicle.hold()
+                await self._hold(state)
             elif action == "land":
-                with contextlib.suppress(Exception):
-                    await self.vehicle.stop_offboard()
+                self.vehicle.release_stream()
                 await self.vehicle.land()
-            elif action in ("release", "stop_stream"):
+            elif action == "release":
                 # The pilot has the vehicle, or the link is gone: end MAVSDK's setpoint
                 # stream so no stale velocity reaches it; never touch the mode.
                 self.vehicle.release_stream()
@@ -283,6 +346,24 @@ class Daemon:
             log.error("action_failed", action=action, state=state.value, error=str(exc))
             if self.state is state:
                 self.event(Event.FAULT)
+
+    async def _hold(self, state: State) -> None:
+        """End the stream at once, then ask for BRAKE until the autopilot accepts it (it
+        refuses while it has no position estimate, e.g. without GPS)."""
+        self.vehicle.release_stream()
+        tel = self.vehicle.telemetry
+        if not tel.in_air:
+            return  # nothing to hold on the ground
+        while True:
+            try:
+                await self.vehicle.hold()
+                log.info("holding", state=state.value)
+                return
+            except Exception as exc:
+                self.counters["hold_refused"] += 1
+                if self.counters["hold_refused"] % 10 == 1:
+                    log.warning("hold_refused_retrying", state=state.value, error=str(exc))
+            await asyncio.sleep(HOLD_RETRY_S)
 
     async def _arm_and_takeoff(self) -> None:
         sc = self.cfg.safety
@@ -295,10 +376,9 @@ class Daemon:
             await asyncio.sleep(start - time.time())  # GUIDED holds position after takeoff
         self.event(Event.AIRBORNE)
 
-    # --- supervise: connect, wait for GPS, decide how to start -----------------------------
+    # --- supervise: connect, then keep the telemetry coming ---------------------------------
     async def _supervise(self) -> None:
         cfg = self.cfg
-        tel = self.vehicle.telemetry
         try:
             await self.vehicle.connect(cfg.vehicle.connection, cfg.vehicle.connect_timeout_s)
         except VehicleError as exc:
@@ -306,54 +386,59 @@ class Daemon:
             self.exit_code = EXIT_FAILED
             self._stop.set()
             return
-        await self.vehicle.request_streams()
+        await self._request_streams("connect")
         self.transport = BeaconTransport(cfg.beacon.address, cfg.beacon.port, cfg.beacon.interface,
                                          send_port=cfg.beacon.send_port)
         await self.transport.start(self._on_datagram)
         self.event(Event.PASSIVE if self.passive else Event.CONNECTED)
-        if self.passive:
-            await self._watch_link()
-            return
-        # Waiting for GPS: a 3D fix, a global position estimate and a home position.
-        while not (self._gps_ok() and tel.home is not None):
-            await asyncio.sleep(0.2)
-            if tel.home is None and tel.global_position_ok:
-                await self.vehicle.request_streams()  # home arrives on request only
-        self._set_origin()
-        self.event(Event.GPS_OK)
-        self.notifier.ready(self.state.value)
-        # Restart safety: a vehicle already airborne is never armed or taken off again.
-        if tel.armed and tel.in_air:
-            log.info("found_airborne", on_restart=cfg.safety.on_restart, mode=tel.flight_mode)
-            if self.shadow or (cfg.safety.on_restart == "resume" and tel.flight_mode in ("OFFBOARD",)):
-                self.event(Event.AIRBORNE_RESUME)
-            else:
-                self.event(Event.AIRBORNE)
-        elif cfg.mission.takeoff and not self.shadow:
-            self.event(Event.START)
-        else:
-            # The pilot takes off; we take over once airborne in GUIDED (or shadow it).
-            while not (tel.armed and tel.in_air and (self.shadow or tel.flight_mode == "OFFBOARD")):
-                await asyncio.sleep(0.2)
-            self.event(Event.AIRBORNE_RESUME)
         await self._watch_link()
 
+    async def _request_streams(self, reason: str) -> None:
+        self.counters["stream_requests"] += 1
+        if self.flight_log is not None:
+            self.flight_log.write("streams", {"t_s": time.monotonic(), "reason": reason})
+        await self.vehicle.request_streams()
+
     async def _watch_link(self) -> None:
-        """Reconnects: re-request streams after the link returns (autopilot reboot)."""
+        """Re-request streams after a reconnect, and while telemetry is stale but the
+        autopilot is there (a reboot too short for MAVSDK to call it a disconnect leaves
+        every stream off); ask for home until it arrives (ArduPilot sends it on request)."""
         tel = self.vehicle.telemetry
         was = tel.connected
+        last_request_s = time.monotonic()
         while True:
             await asyncio.sleep(0.2)
+            now_s = time.monotonic()
             if tel.connected and not was:
                 log.info("link_back")
-                await self.vehicle.request_streams()
+                last_request_s = now_s
+                await self._request_streams("reconnect")
+            elif tel.connected and now_s - last_request_s >= STREAM_RETRY_S:
+                stale = tel.position_age_s(now_s) > self.cfg.safety.telemetry_timeout_s
+                no_home = tel.home is None and tel.global_position_ok
+                if stale or no_home:
+                    log.info("telemetry_stale_rerequest" if stale else "home_rerequest")
+                    last_request_s = now_s
+                    await self._request_streams("stale" if stale else "home")
             was = tel.connected
 
-    def _gps_ok(self) -> bool:
+    def _position_usable(self, now_s: float) -> bool:
+        """A fresh 3D fix and a position estimate: good enough to beacon."""
         tel = self.vehicle.telemetry
-        fresh = tel.position_age_s(time.monotonic()) < self.cfg.safety.telemetry_timeout_s
-        return tel.gps_fix >= self.cfg.safety.min_gps_fix and tel.global_position_ok and fresh \
-            and math.isfinite(tel.lat_deg)
+        return (tel.position_age_s(now_s) < self.cfg.safety.telemetry_timeout_s
+                and tel.gps_fix >= self.cfg.safety.min_gps_fix and tel.global_position_ok
+                and math.isfinite(tel.lat_deg))
+
+    def _gps_ok(self, now_s: float) -> bool:
+        """Good enough to fly on: usable, enough satellites, and the receiver's own
+        horizontal uncertainty (GPS_RAW_INT h_acc) within ``max_gps_error_m``."""
+        tel = self.vehicle.telemetry
+        return (self._position_usable(now_s) and tel.satellites >= self.safety["min_satellites"]
+                and not tel.gps_h_acc_m > self.safety["max_gps_error_m"])
+
+    def _status_known(self) -> bool:
+        tel = self.vehicle.telemetry
+        return tel.armed_s > 0 and tel.in_air_s > 0 and tel.flight_mode_s > 0
 
     def _set_origin(self) -> None:
         lat, lon, alt = self.vehicle.telemetry.home
@@ -371,11 +456,39 @@ class Daemon:
                                          "waypoints": [[w.north_m, w.east_m, w.down_m] for w in wps]})
         log.info("origin", lat=lat, lon=lon, alt_m=alt, waypoints=len(wps))
 
+    # --- mission progress survives a restart ---------------------------------------------
+    def _plan_key(self) -> list:
+        return [[round(w.north_m, 3), round(w.east_m, 3), round(w.down_m, 3)] for w in self.plan.waypoints]
+
+    def _save_progress(self) -> None:
+        if self.progress_file is None or self.plan is None:
+            return
+        tmp = self.progress_file.with_name(self.progress_file.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps({"waypoints": self._plan_key(), "index": self.progress.index}))
+            os.replace(tmp, self.progress_file)
+        except OSError as exc:
+            log.warning("progress_not_saved", error=str(exc))
+
+    def _load_progress(self) -> Progress:
+        """The previous run's waypoint index, if it flew the same mission."""
+        try:
+            saved = json.loads(self.progress_file.read_text())
+            if saved.get("waypoints") == self._plan_key():
+                index = int(saved["index"])
+                if 0 <= index <= len(self.plan.waypoints):
+                    return Progress(index)
+        except (OSError, ValueError, TypeError, KeyError, AttributeError):
+            pass
+        return Progress()
+
     # --- beacons ---------------------------------------------------------------------------
     def _on_datagram(self, data: bytes) -> None:
-        self.receiver.handle(data, time.monotonic())
+        # Our reading of the senders' clock (shifted like our own beacons for fault runs).
+        clock_us = time.time_ns() // 1000 + int(self.cfg.beacon.clock_offset_s * 1e6)
+        self.receiver.handle(data, time.monotonic(), clock_us)
 
-    def _status_flags(self) -> Status:
+    def _status_flags(self, now_s: float) -> Status:
         tel = self.vehicle.telemetry
         flags = Status(0)
         if tel.armed:
@@ -384,14 +497,14 @@ class Daemon:
             flags |= Status.IN_AIR
         else:
             flags |= Status.LANDED
-        if self._gps_ok():
+        if self._gps_ok(now_s):
             flags |= Status.GPS_OK
         if self.state is State.AVOIDING and self.last_diag_avoiding:
             flags |= Status.AVOIDING
-        if self.state in (State.HOLDING, State.FAILSAFE):
+        if self.state in (State.HOLDING, State.GPS_HOLD, State.FAILSAFE):
             flags |= Status.HOLDING
-        if self.state is State.PILOT or self.passive or self.shadow or not self.cfg.apf.avoid:
-            flags |= Status.PILOT  # "not avoiding": others must not count on us giving way
+        if self.state is State.PILOT:
+            flags |= Status.PILOT
         return flags
 
     async def _beacon_send(self) -> None:
@@ -401,31 +514,56 @@ class Daemon:
         while True:
             next_s += period
             await asyncio.sleep(max(0.0, next_s - time.monotonic()))
-            if self.transport is None or not math.isfinite(tel.lat_deg) or not self._gps_ok():
+            now_s = time.monotonic()
+            if next_s < now_s - period:
+                next_s = now_s  # late (stalled loop): no burst to catch up
+            # Beacon whenever our position is worth anything, whatever the state (also
+            # degraded GPS: the beacon carries the error; also yielded to the pilot).
+            if self.transport is None or not self._position_usable(now_s):
                 continue
             self.seq = (self.seq + 1) & 0xFFFFFFFF
             b = Beacon(sender_id=self.cfg.vehicle.id, epoch=self.epoch, seq=self.seq,
-                       timestamp_us=time.time_ns() // 1000 + int(self.cfg.beacon.clock_offset_s * 1e6), lat_deg=tel.lat_deg, lon_deg=tel.lon_deg,
+                       timestamp_us=time.time_ns() // 1000 + int(self.cfg.beacon.clock_offset_s * 1e6),
+                       lat_deg=tel.lat_deg, lon_deg=tel.lon_deg,
                        alt_m=tel.abs_alt_m, vel_ned_m_s=_clamp_vel(tel.vel_ned_m_s),
-                       flags=self._status_flags(), gps_error_m=self._gps_error_m())
+                       flags=self._status_flags(now_s), gps_error_m=self._gps_error_m())
             try:
                 self.transport.send(beacon_codec.encode(b, self.keyring))
             except beacon_codec.BeaconError as exc:
                 log.warning("beacon_not_sent", error=str(exc))
+                continue
+            if self.passive and not self._ready_sent:
+                self._ready_sent = True
+                self.notifier.ready("passive")
 
     def _gps_error_m(self) -> float:
+        h = self.vehicle.telemetry.gps_h_acc_m
+        if math.isfinite(h):
+            return h  # what the receiver itself says
         return float(self.params.gps_margin_m) if self.params.gps_margin_m > 0 else 5.0
 
     # --- the control tick ------------------------------------------------------------------
     def _neighbors(self, now_s: float) -> tuple[NeighborState, ...]:
-        """Every known vehicle, in our NED frame, with the age of what we know of it."""
-        self.table.expire(now_s)
+        """Every known vehicle, in our NED frame, with the age of what we know of it;
+        silent ones (expired while in the air) too, for ``silent_neighbor_memory_s``."""
+        for b, rx_s in self.table.expire_entries(now_s):
+            if self.keep_silent and b.flags & Status.IN_AIR and not b.flags & Status.LANDED:
+                self.silent[b.sender_id] = (b, rx_s)
+                self.counters["neighbors_silent"] += 1
+                log.warning("neighbor_silent", sender_id=b.sender_id, age_s=round(now_s - rx_s, 2))
+                self.flight_log.write("neighbor_silent", {"t_s": now_s, "id": b.sender_id,
+                                                          "age_s": now_s - rx_s})
+        memory_s = self.safety["silent_neighbor_memory_s"]
+        for sid, (_, rx_s) in list(self.silent.items()):
+            if sid in self.table or now_s - rx_s > memory_s:
+                del self.silent[sid]
         out: list[NeighborState] = []
-        for b, age_s in self.table.snapshot(now_s):
+        known = [(b, age_s) for b, age_s in self.table.snapshot(now_s)]
+        known += [(b, now_s - rx_s) for b, rx_s in self.silent.values()]
+        for b, age_s in known:
             n, e, d = self.origin.to_ned(b.lat_deg, b.lon_deg, b.alt_m)
             vn, ve, vd = b.vel_ned_m_s
-            kind = "noncoop" if b.flags & Status.PILOT else "beacon"
-            out.append(NeighborState(b.sender_id, n, e, d, vn, ve, vd, age_s, kind))
+            out.append(NeighborState(b.sender_id, n, e, d, vn, ve, vd, age_s, "beacon"))
         adsb = self.vehicle.telemetry.adsb
         for icao, a in list(adsb.items()):
             age_s = now_s - a.rx_s
@@ -462,8 +600,11 @@ class Daemon:
             self.watchdog.feed(commanding=self._commanding_since is not None)
             if self._stall_requested:  # test hook only (APFD_TEST_STALL_SIGNAL)
                 self._stall_requested = False
+                self.flight_log.write("test_stall", {"t_s": time.monotonic(), "wall_time_s": time.time(),
+                                                     "seconds": 3.0})
                 time.sleep(3.0)
-            self._observe(now_s)
+                now_s = time.monotonic()
+            self._observe(now_s, lateness)
             if self.origin is None or self.plan is None:
                 continue
             await self._tick(now_s, lateness)
@@ -485,76 +626,153 @@ class Daemon:
             except Exception as exc:
                 self.counters["command_errors"] += 1
                 log.warning("command_failed", error=str(exc))
-        if self.state in COMMANDING or self.shadow:
-            # The mission only advances while we fly it; the memory only with our commands.
-            self.progress, self.memory = out.progress, out.memory
+        if self.state in COMMANDING:
+            # The mission only advances while we fly it (shadow: while we would fly it);
+            # the memory only with our commands.
+            if out.progress != self.progress:
+                self.progress = out.progress
+                self._save_progress()
+            self.memory = out.memory
             self.last_command = out.command
             self.last_diag_avoiding = out.diagnostics.avoiding
             if out.mission_done and self.state is State.AVOIDING:
                 self.event(Event.MISSION_DONE)
-        self.flight_log.write("tick", {
+        record = {
             **tick.input_record(inp), **{"out": tick.output_record(out)},
             "state": self.state.value, "sent": sent, "lateness_s": lateness, "mode": tel.flight_mode,
             "geo": [tel.lat_deg, tel.lon_deg, tel.abs_alt_m],
-        })
+        }
+        if self.silent:
+            record["silent"] = sorted(self.silent)
+        self.flight_log.write("tick", record)
 
-    def _observe(self, now_s: float) -> None:
+    def _observe(self, now_s: float, lateness: float) -> None:
         """Turn what telemetry shows into events (the table decides what they mean)."""
         tel = self.vehicle.telemetry
-        if self.state in (State.CONNECTING, State.STOPPED, State.PASSIVE):
+        state = self.state
+        if state in (State.CONNECTING, State.STOPPED, State.PASSIVE, State.LANDED):
             return
-        if self.watchdog.fired and self._commanding_since is not None:
-            log.error("loop_stalled_watchdog_fired", fired=self.watchdog.fired)
+        if self.watchdog.fired:
             self.watchdog.fired = 0
-            self.event(Event.FAULT)
+            log.error("loop_stalled_watchdog_fired", silence_s=round(self.watchdog.last_silence_s, 3))
+            self.flight_log.write("watchdog", {"t_s": now_s, "wall_time_s": time.time(),
+                                               "silence_s": self.watchdog.last_silence_s})
+            if self._commanding_since is not None:
+                self.event(Event.FAULT)
             return
-        link_ok = tel.connected and tel.position_age_s(now_s) < max(3.0, self.cfg.safety.telemetry_timeout_s)
-        if self.state is State.LINK_LOST:
-            if link_ok:
-                self.event(Event.LINK_BACK)
+        if lateness > LATE_TICK_S:
+            return  # the loop was stalled: let the telemetry backlog in before judging the link
+        fresh = tel.connected and tel.position_age_s(now_s) <= self.cfg.safety.telemetry_timeout_s
+        self._stale_ticks = 0 if fresh else self._stale_ticks + 1
+        link_lost = self._stale_ticks >= STALE_TICKS
+        if state is State.WAITING_GPS:
+            if fresh and self._gps_ok(now_s) and tel.home is not None and self._status_known():
+                if self.origin is None:
+                    self._set_origin()
+                self.event(Event.GPS_OK)
             return
-        if not link_ok and self.state is not State.LANDED:
+        if state is State.READY:
+            if link_lost:
+                self.event(Event.LINK_LOST)
+            elif not self._gps_ok(now_s):
+                self.event(Event.GPS_BAD)
+            else:
+                self._decide_start()
+            return
+        landed = not tel.in_air and not tel.armed and now_s - tel.in_air_s < 5.0
+        if state is State.LINK_LOST:
+            if fresh:
+                if landed:
+                    self.event(Event.LANDED)
+                elif tel.flight_mode in OUR_MODES or self.shadow:
+                    self.event(Event.LINK_BACK)
+                else:
+                    log.warning("mode_changed_during_link_loss", mode=tel.flight_mode)
+                    self.event(Event.PILOT_OVERRIDE)
+            return
+        if link_lost:
             self.event(Event.LINK_LOST)
             return
-        if self.state is State.LANDED:
-            return
-        gps_ok = self._gps_ok()
-        if not gps_ok:
-            self.event(Event.GPS_BAD)
-        elif self.state is State.HOLDING:
-            self.event(Event.GPS_OK)
-        landed = not tel.in_air and not tel.armed and now_s - tel.in_air_s < 5.0
-        if landed and self.state in (State.LANDING, State.HOLDING, State.AVOIDING, State.PILOT, State.FAILSAFE):
+        if not fresh:
+            return  # one stale tick: wait for the next before calling it a loss
+        if landed and state is not State.TAKING_OFF:
             self.event(Event.LANDED)
-            if self.cfg.mission.exit_after_landing:
-                log.info("mission_complete_landed")
-                self._stop.set()
+            return
+        gps_ok = self._gps_ok(now_s)
+        if gps_ok:
+            if self._gps_good_since is None:
+                self._gps_good_since = now_s
+        else:
+            self._gps_good_since = None
+        if state is State.GPS_HOLD:
+            if gps_ok and now_s - self._gps_good_since >= GPS_RECOVER_S:
+                self.event(Event.GPS_OK)
+                return
+        elif not gps_ok and state in (State.TAKING_OFF, State.AVOIDING):
+            log.warning("gps_bad", fix=tel.gps_fix, satellites=tel.satellites, h_acc_m=tel.gps_h_acc_m,
+                        position_ok=tel.global_position_ok)
+            self.event(Event.GPS_BAD)
             return
         if self.shadow:
-            return
-        if self.state is State.PILOT:
+            return  # the pilot flies; modes are theirs
+        if state is State.PILOT:
             if tel.flight_mode == "OFFBOARD":
                 self.event(Event.PILOT_HANDBACK)
             return
-        expected = EXPECTED_MODES.get(self.state)
+        expected = EXPECTED_MODES.get(state)
         if expected is None:
             return
         if tel.flight_mode in expected:
             self._mode_settled = True
             return
-        if self.state is State.TAKING_OFF and not self._takeoff_sent:
+        if state is State.TAKING_OFF and not self._takeoff_sent:
             return  # still arming in the start-up mode
         if self._mode_settled or now_s - self.state_since_s > MODE_SETTLE_S:
-            log.warning("pilot_override", mode=tel.flight_mode, state=self.state.value)
+            log.warning("pilot_override", mode=tel.flight_mode, state=state.value)
             self.event(Event.PILOT_OVERRIDE)
+
+    def _decide_start(self) -> None:
+        """READY: take off, pick up a vehicle already airborne, or wait for the pilot.
+
+        Restart safety: a vehicle found armed and in the air is never armed or taken off
+        again and never landed; in GUIDED it holds (or resumes, ``on_restart: resume``), in
+        any other mode it is the pilot's. A takeoff happens only from the first decision,
+        on the ground and disarmed: never after a landing, never over a pilot's arming.
+        """
+        tel = self.vehicle.telemetry
+        first, self._first_decision = self._first_decision, False
+        airborne = tel.armed and tel.in_air
+        if first and airborne:
+            self._found_airborne = True
+            log.info("found_airborne", on_restart=self.cfg.safety.on_restart, mode=tel.flight_mode)
+            if tel.flight_mode == "OFFBOARD" or self.shadow:
+                if self.cfg.safety.on_restart == "resume" or self.shadow:
+                    self.progress = self._load_progress()
+                    log.info("resuming_mission", waypoint=self.progress.index)
+                    self.event(Event.AIRBORNE_RESUME)
+                else:
+                    self.event(Event.AIRBORNE)
+            else:
+                self.event(Event.AIRBORNE_PILOT)
+            return
+        if first and self.cfg.mission.takeoff and not self.shadow and not tel.armed and not tel.in_air:
+            self.event(Event.START)
+            return
+        # The pilot takes off; we take over once airborne in GUIDED (or shadow it).
+        if airborne and (self.shadow or tel.flight_mode == "OFFBOARD"):
+            self.event(Event.AIRBORNE_RESUME)
 
     def _all_counters(self) -> dict[str, int]:
         out = dict(self.counters)
         if self.receiver is not None:
             out.update({f"rx_{k}": v for k, v in self.receiver.counters.items()})
         out.update({f"table_{k}": v for k, v in self.table.counters.items()})
+        out["table_remembered"] = self.table.remembered()
+        if self.transport is not None:
+            out.update({"udp_received": self.transport.received, "udp_receive_errors": self.transport.receive_errors,
+                        "udp_sent": self.transport.sent, "udp_send_failures": self.transport.send_failures})
         out["ticks"] = self.ticks
-        out["watchdog_fired"] = self.watchdog.fired
+        out["watchdog_fired"] = self.watchdog.fired_total
         return out
 
 
@@ -578,7 +796,7 @@ def _lateness_summary(values: list[float]) -> dict[str, float]:
         return {}
     s = sorted(values)
     pick = lambda q: s[min(len(s) - 1, int(q * len(s)))]  # noqa: E731
-    return {"p50_s": pick(0.5), "p99_s": pick(0.99), "max_s": s[-1], "n": len(s)}
+    return {"p50_s": pick(0.5), "p99_s": pick(0.99), "p999_s": pick(0.999), "max_s": s[-1], "n": len(s)}
 
 
 def run(cfg: Config) -> int:

@@ -1,15 +1,19 @@
 """The flight log: one JSONL file per run, every tick's inputs and outputs, every state change.
 
-Each record is one line, written and flushed as a whole; the file is fsync'd at least every
-``fsync_interval_s`` so that a SIGKILL or a power cut loses at most that much and leaves at
-worst one torn last line, which :func:`read` skips. Files rotate at ``max_bytes`` and only
-the newest ``keep_files`` are kept, so the SD card never fills.
+Each record is one line, written and flushed to the kernel as a whole (a SIGKILL loses
+nothing written); a background thread fsyncs the file at least every ``fsync_interval_s``
+while there is unsynced data, so a power cut loses at most that much and leaves at worst
+one torn last line, which :func:`read` skips. The fsync runs off the event loop: on an SD
+card it can take tens of milliseconds, which the control tick must not wait for. Files
+rotate at ``max_bytes`` and only the newest ``keep_files`` ``*.jsonl`` files in the
+directory are kept (older flights' too), so the SD card never fills.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any, Iterator
@@ -39,7 +43,7 @@ class FlightLog:
 
     def __init__(self, directory: str | Path, stem: str, max_bytes: int = 50_000_000,
                  keep_files: int = 20, fsync_interval_s: float = 1.0,
-                 clock=time.monotonic) -> None:
+                 clock=time.monotonic, sync_thread: bool = True) -> None:
         self.dir = check_dir(directory)
         self.stem = stem
         self.max_bytes = max_bytes
@@ -50,22 +54,31 @@ class FlightLog:
         self._file = None
         self._bytes = 0
         self._last_sync = clock()
+        self._dirty = False
+        self._lock = threading.Lock()  # the file object may be swapped or closed, not synced meanwhile
         self.records = 0
+        self.syncs = 0
         self._open_next()
+        self._stop = threading.Event()
+        self._syncer: threading.Thread | None = None
+        if sync_thread:
+            self._syncer = threading.Thread(target=self._sync_loop, name="apfd-log-fsync", daemon=True)
+            self._syncer.start()
 
     @property
     def path(self) -> Path:
         return self._path
 
     def _open_next(self) -> None:
-        if self._file is not None:
-            self._sync()
-            self._file.close()
-        suffix = "" if self._part == 0 else f".{self._part}"
-        self._path = self.dir / f"{self.stem}{suffix}.jsonl"
-        self._file = open(self._path, "a", encoding="utf-8", buffering=1 << 16)
-        self._bytes = self._path.stat().st_size
-        self._part += 1
+        with self._lock:
+            if self._file is not None:
+                self._sync_locked()
+                self._file.close()
+            suffix = "" if self._part == 0 else f".{self._part}"
+            self._path = self.dir / f"{self.stem}{suffix}.jsonl"
+            self._file = open(self._path, "a", encoding="utf-8", buffering=1 << 16)
+            self._bytes = self._path.stat().st_size
+            self._part += 1
         self._prune()
 
     def _prune(self) -> None:
@@ -85,23 +98,42 @@ class FlightLog:
         self._file.flush()  # into the kernel every record: survives a SIGKILL
         self._bytes += len(line)
         self.records += 1
-        now = self._clock()
-        if now - self._last_sync >= self.fsync_interval_s:
-            self._sync()
+        self._dirty = True
+        if self._syncer is None and self._clock() - self._last_sync >= self.fsync_interval_s:
+            self.sync()  # no thread (tests): sync inline, as often
 
-    def _sync(self) -> None:
-        self._file.flush()
+    def sync(self) -> None:
+        """fsync now (the thread calls this; callers may too)."""
+        with self._lock:
+            self._sync_locked()
+
+    def _sync_locked(self) -> None:
+        if self._file is None:
+            return
+        self._dirty = False
         try:
             os.fsync(self._file.fileno())  # onto the card: survives a power cut
-        except OSError:
+            self.syncs += 1
+        except (OSError, ValueError):
             pass
         self._last_sync = self._clock()
 
+    def _sync_loop(self) -> None:
+        # Data written at time t is on the card by t + fsync_interval_s (+ the fsync itself).
+        while not self._stop.wait(self.fsync_interval_s):
+            if self._dirty:
+                self.sync()
+
     def close(self) -> None:
-        if self._file is not None:
-            self._sync()
-            self._file.close()
-            self._file = None
+        self._stop.set()
+        if self._syncer is not None:
+            self._syncer.join(5.0)
+        with self._lock:
+            if self._file is not None:
+                self._file.flush()
+                self._sync_locked()
+                self._file.close()
+                self._file = None
 
 
 def read(path: str | Path) -> Iterator[dict[str, Any]]:

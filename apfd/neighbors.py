@@ -21,9 +21,11 @@ Public API
     (epoch lower than the known one: a replay from before the sender's restart),
     ``TABLE_FULL`` (a new sender while ``max_senders`` fresh senders are tracked),
     ``TOO_OLD`` (freshness window exceeded; only when ``max_age_s`` is set).
-``NeighborTable(own_id, *, timeout_s=3.0, max_senders=64, max_age_s=None)``
+``NeighborTable(own_id, *, timeout_s=3.0, max_senders=64, max_age_s=None, remember_s=0.0)``
     ``offer(beacon, rx_time_s, *, rx_clock_us=None) -> Verdict``;
     ``expire(now_s) -> list[int]`` (ids dropped, ascending);
+    ``expire_entries(now_s) -> list[tuple[Beacon, float]]`` (the same, with each dropped
+    sender's last beacon and its rx time, so the caller can keep a silent neighbour in mind);
     ``snapshot(now_s) -> tuple[tuple[Beacon, float], ...]`` ((beacon, age_s) by sender id);
     ``get(sender_id) -> tuple[Beacon, float] | None`` ((beacon, rx_time_s));
     ``counters`` (read-only mapping: every ``Verdict`` value plus ``"expired"`` and
@@ -34,10 +36,13 @@ Rules
 - Within one epoch a sender's ``seq`` must strictly increase. A higher epoch means the
   sender restarted: it is accepted and its sequence window starts over. A lower epoch is
   rejected. (Epoch wrap-around at 65 536 restarts is not handled.)
-- A sender is forgotten once ``now_s - rx_time_s > timeout_s`` when ``expire`` runs; its
-  sequence window goes with it. Replays of a forgotten sender's old beacons are then caught
-  only by the freshness window (``max_age_s``), which is why it exists; it is off by default
-  because it needs the vehicles' clocks to agree within the window.
+- A sender is forgotten once ``now_s - rx_time_s > timeout_s`` when ``expire`` runs. With
+  ``remember_s`` = 0 its sequence window goes with it, and replays of its old beacons are
+  then caught only by the freshness window (``max_age_s``, off by default because it needs
+  the vehicles' clocks to agree within the window). With ``remember_s`` > 0 (the daemon's
+  choice) the table keeps the forgotten (or evicted) sender's high-water mark ``(epoch,
+  seq)`` for that long, at most ``max_remembered`` of them (oldest dropped first), and a
+  returning sender must beat it: a replay after expiry is ``STALE_SEQ`` / ``OLD_EPOCH``.
 - When the table is full, a known sender still updates; a new one is rejected
   (``TABLE_FULL``) unless the least recently heard entry is already past ``timeout_s``, in
   which case that entry is evicted (counted as ``"evicted"``, not returned by ``expire``)
@@ -87,7 +92,8 @@ _TOO_OLD = Verdict.TOO_OLD
 class NeighborTable:
     """Latest beacon per sender with its local receive time. See the module docstring."""
 
-    __slots__ = ("own_id", "timeout_s", "max_senders", "max_age_s", "_max_age_us", "_entries", "_counts")
+    __slots__ = ("own_id", "timeout_s", "max_senders", "max_age_s", "_max_age_us", "_entries", "_counts",
+                 "remember_s", "max_remembered", "_forgotten")
 
     def __init__(
         self,
@@ -96,6 +102,8 @@ class NeighborTable:
         timeout_s: float = 3.0,
         max_senders: int = 64,
         max_age_s: float | None = None,
+        remember_s: float = 0.0,
+        max_remembered: int = 4096,
     ) -> None:
         if own_id is not None and (type(own_id) is not int or not 0 <= own_id <= 0xFFFF):
             raise ValueError(f"own_id must be None or an integer 0..65535, got {own_id!r}")
@@ -107,6 +115,10 @@ class NeighborTable:
             isinstance(max_age_s, (int, float)) and math.isfinite(max_age_s) and max_age_s > 0
         ):
             raise ValueError(f"max_age_s must be None or a positive number, got {max_age_s!r}")
+        if not (isinstance(remember_s, (int, float)) and math.isfinite(remember_s) and remember_s >= 0):
+            raise ValueError(f"remember_s must be a number >= 0, got {remember_s!r}")
+        if type(max_remembered) is not int or max_remembered < 1:
+            raise ValueError(f"max_remembered must be an integer >= 1, got {max_remembered!r}")
         self.own_id = own_id
         self.timeout_s = float(timeout_s)
         self.max_senders = max_senders
@@ -115,6 +127,10 @@ class NeighborTable:
         # Ordered least recently updated first, so the eviction candidate is O(1).
         self._entries: OrderedDict[int, tuple[Beacon, float]] = OrderedDict()
         self._counts: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
+        self.remember_s = float(remember_s)
+        self.max_remembered = max_remembered
+        # Forgotten senders' high-water marks: id -> (epoch, seq, forgotten at), oldest first.
+        self._forgotten: OrderedDict[int, tuple[int, int, float]] = OrderedDict()
 
     @property
     def counters(self) -> Mapping[str, int]:
@@ -161,27 +177,64 @@ class NeighborTable:
             entries[sender] = (beacon, rx_time_s)
             entries.move_to_end(sender)
         else:
+            mark = self._forgotten.get(sender) if self._forgotten else None
+            if mark is not None:
+                if rx_time_s - mark[2] > self.remember_s:
+                    del self._forgotten[sender]
+                elif beacon.epoch < mark[0]:
+                    counts["old_epoch"] += 1
+                    return _OLD_EPOCH
+                elif beacon.epoch == mark[0] and beacon.seq <= mark[1]:
+                    counts["stale_seq"] += 1
+                    return _STALE_SEQ
             if len(entries) >= self.max_senders:
                 oldest_id = next(iter(entries))
                 if entries[oldest_id][1] < rx_time_s - self.timeout_s:  # same test as expire()
-                    del entries[oldest_id]
+                    self._remember(oldest_id, entries.pop(oldest_id)[0], rx_time_s)
                     counts["evicted"] += 1
                 else:
                     counts["table_full"] += 1
                     return _TABLE_FULL
             entries[sender] = (beacon, rx_time_s)
+            if mark is not None:
+                self._forgotten.pop(sender, None)
         counts["accepted"] += 1
         return _ACCEPTED
 
+    def _remember(self, sender: int, last: Beacon, now_s: float) -> None:
+        if self.remember_s <= 0.0:
+            return
+        forgotten = self._forgotten
+        forgotten[sender] = (last.epoch, last.seq, now_s)
+        forgotten.move_to_end(sender)
+        while len(forgotten) > self.max_remembered:
+            forgotten.popitem(last=False)
+        while forgotten:  # drop marks past their time (oldest first)
+            first = next(iter(forgotten.values()))
+            if now_s - first[2] <= self.remember_s:
+                break
+            forgotten.popitem(last=False)
+
+    def remembered(self) -> int:
+        """How many forgotten senders' high-water marks are held (bounded by ``max_remembered``)."""
+        return len(self._forgotten)
+
+    def expire_entries(self, now_s: float) -> list[tuple[Beacon, float]]:
+        """Forget every sender not heard for more than ``timeout_s``: their last beacons
+        with rx times, by ascending id."""
+        limit = now_s - self.timeout_s
+        gone = sorted((sid for sid, (_, rx) in self._entries.items() if rx < limit))
+        out = []
+        for sid in gone:
+            entry = self._entries.pop(sid)
+            self._remember(sid, entry[0], now_s)
+            out.append(entry)
+        self._counts["expired"] += len(gone)
+        return out
+
     def expire(self, now_s: float) -> list[int]:
         """Forget every sender not heard for more than ``timeout_s``; their ids, ascending."""
-        limit = now_s - self.timeout_s
-        gone = [sid for sid, (_, rx) in self._entries.items() if rx < limit]
-        for sid in gone:
-            del self._entries[sid]
-        self._counts["expired"] += len(gone)
-        gone.sort()
-        return gone
+        return [b.sender_id for b, _ in self.expire_entries(now_s)]
 
     def snapshot(self, now_s: float) -> tuple[tuple[Beacon, float], ...]:
         """``(beacon, age_s)`` for every tracked sender, sorted by sender id.

@@ -1,10 +1,27 @@
 """The supervisor's states and every transition, in one table.
 
 Everything that changes the daemon's state lives here (after h11's ``_state.py``): the
-daemon reports *events*; this table says which state follows. A failsafe is a row, not an
-``if`` in a task. Rows may carry a guard, the name of a config switch that must be on.
+daemon reports *events* (what telemetry, the link, the pilot or a signal did); this table
+says which state follows. A failsafe is a row, not an ``if`` in a task. Rows may carry a
+guard, the name of a config switch that must be on; a guarded row in ``GUARDED_FIRST``
+wins over the plain row for the same (state, event) when its switch is on.
 ``ACTIONS`` says what the daemon does on entering each state; the daemon has one handler
 per action and nothing else decides.
+
+The failsafes, as rows (docs/safety.md has the table with the tests that prove each):
+
+- link lost (no heartbeat, or no fresh position: also an autopilot reboot) -> ``LINK_LOST``
+  (stop streaming, never touch the mode); back -> ``HOLDING``, or ``AVOIDING`` if
+  ``resume_after_link_loss``; back in a mode that is not ours -> ``PILOT``; back on the
+  ground -> ``LANDED``;
+- GPS fix lost or degraded -> ``GPS_HOLD``; good again -> ``HOLDING``, or ``AVOIDING`` if
+  ``resume_after_gps``;
+- the mode changed away from ours (a pilot, or the autopilot's own failsafe) -> ``PILOT``
+  (stop streaming at once, never touch the mode); GUIDED again -> ``AVOIDING`` only if
+  ``resume_after_pilot``;
+- the loop stalled (the watchdog fired), an action failed -> ``FAILSAFE`` (hold);
+- found airborne at start: GUIDED -> ``HOLDING`` (or ``AVOIDING`` with ``on_restart:
+  resume``, the daemon sends ``AIRBORNE_RESUME`` then); any other mode -> ``PILOT``.
 """
 
 from __future__ import annotations
@@ -19,6 +36,7 @@ class State(str, Enum):
     TAKING_OFF = "taking_off"
     AVOIDING = "avoiding"  # flying the mission in offboard, the controller in charge
     HOLDING = "holding"
+    GPS_HOLD = "holding_no_gps"  # GPS lost or degraded: hold, and only this hold may resume on GPS
     LANDING = "landing"
     LANDED = "landed"
     PILOT = "yielded_to_pilot"
@@ -32,9 +50,10 @@ class Event(str, Enum):
     CONNECTED = "connected"
     GPS_OK = "gps_ok"
     GPS_BAD = "gps_bad"
-    START = "start"  # ready, and the mission asks for a takeoff
-    AIRBORNE = "airborne"  # at mission altitude (after takeoff, or found airborne at start)
-    AIRBORNE_RESUME = "airborne_resume"  # found airborne at start, on_restart: resume
+    START = "start"  # ready on the ground, disarmed, and the mission asks for a takeoff
+    AIRBORNE = "airborne"  # at mission altitude (after takeoff), or found airborne in GUIDED
+    AIRBORNE_RESUME = "airborne_resume"  # found airborne in GUIDED, on_restart: resume (or shadow)
+    AIRBORNE_PILOT = "airborne_pilot"  # found airborne in a mode that is not ours
     MISSION_DONE = "mission_done"
     LANDED = "landed"
     PILOT_OVERRIDE = "pilot_override"  # the mode changed away from ours
@@ -42,12 +61,13 @@ class Event(str, Enum):
     LINK_LOST = "link_lost"
     LINK_BACK = "link_back"
     STOP = "stop"  # SIGTERM / SIGINT
-    FAULT = "fault"  # a task died, the watchdog fired, or a command failed for good
+    FAULT = "fault"  # the watchdog fired, or an action failed for good
     PASSIVE = "passive"
 
 
 S, E = State, Event
-FLYING = (S.TAKING_OFF, S.AVOIDING, S.HOLDING, S.LANDING)
+# States in which the vehicle may be in the air under our supervision.
+FLYING = (S.TAKING_OFF, S.AVOIDING, S.HOLDING, S.GPS_HOLD, S.LANDING, S.FAILSAFE)
 
 # (state, event) -> (next state, guard). A guard names a config switch that must be true.
 TRANSITIONS: dict[tuple[State, Event], tuple[State, str | None]] = {
@@ -55,32 +75,36 @@ TRANSITIONS: dict[tuple[State, Event], tuple[State, str | None]] = {
     (S.CONNECTING, E.PASSIVE): (S.PASSIVE, None),
     (S.WAITING_GPS, E.GPS_OK): (S.READY, None),
     (S.READY, E.GPS_BAD): (S.WAITING_GPS, None),
+    (S.READY, E.LINK_LOST): (S.WAITING_GPS, None),  # on the ground: wait for everything again
     (S.READY, E.START): (S.TAKING_OFF, None),
     (S.READY, E.AIRBORNE): (S.HOLDING, None),  # restarted in flight: never re-arm, hold
     (S.READY, E.AIRBORNE_RESUME): (S.AVOIDING, None),  # restarted in flight, resume mission
+    (S.READY, E.AIRBORNE_PILOT): (S.PILOT, None),  # restarted in flight, not ours: yield
     (S.TAKING_OFF, E.AIRBORNE): (S.AVOIDING, None),
     (S.AVOIDING, E.MISSION_DONE): (S.LANDING, "land_at_end"),
-    (S.AVOIDING, E.GPS_BAD): (S.HOLDING, None),
-    (S.HOLDING, E.GPS_OK): (S.AVOIDING, "resume_after_gps"),
-    (S.LANDING, E.LANDED): (S.LANDED, None),
-    (S.HOLDING, E.LANDED): (S.LANDED, None),
-    (S.AVOIDING, E.LANDED): (S.LANDED, None),
+    (S.TAKING_OFF, E.GPS_BAD): (S.GPS_HOLD, None),
+    (S.AVOIDING, E.GPS_BAD): (S.GPS_HOLD, None),
+    (S.GPS_HOLD, E.GPS_OK): (S.HOLDING, None),
     (S.PILOT, E.PILOT_HANDBACK): (S.AVOIDING, "resume_after_pilot"),
-    (S.PILOT, E.LANDED): (S.LANDED, None),
     (S.LINK_LOST, E.LINK_BACK): (S.HOLDING, None),
-    (S.FAILSAFE, E.LANDED): (S.LANDED, None),
+    (S.LINK_LOST, E.PILOT_OVERRIDE): (S.PILOT, None),  # back in a mode not ours
+    (S.LINK_LOST, E.LANDED): (S.LANDED, None),  # the autopilot landed it meanwhile
 }
-# Link back with resume configured: the guarded row wins over the plain one above.
 GUARDED_FIRST: dict[tuple[State, Event], tuple[State, str]] = {
     (S.LINK_LOST, E.LINK_BACK): (S.AVOIDING, "resume_after_link_loss"),
+    (S.GPS_HOLD, E.GPS_OK): (S.AVOIDING, "resume_after_gps"),
 }
 # Events that apply in many states.
 for _s in FLYING:
     TRANSITIONS[(_s, E.PILOT_OVERRIDE)] = (S.PILOT, None)
-for _s in (*FLYING, S.PILOT, S.READY, S.WAITING_GPS):
     TRANSITIONS[(_s, E.LINK_LOST)] = (S.LINK_LOST, None)
-for _s in (*FLYING, S.READY, S.WAITING_GPS):
-    TRANSITIONS[(_s, E.FAULT)] = (S.FAILSAFE, None)
+    if _s is not S.TAKING_OFF:  # on the ground before the climb is not "landed"
+        TRANSITIONS[(_s, E.LANDED)] = (S.LANDED, None)
+    if _s is not S.FAILSAFE:
+        TRANSITIONS[(_s, E.FAULT)] = (S.FAILSAFE, None)
+TRANSITIONS[(S.PILOT, E.LINK_LOST)] = (S.LINK_LOST, None)
+TRANSITIONS[(S.PILOT, E.LANDED)] = (S.LANDED, None)
+TRANSITIONS[(S.READY, E.FAULT)] = (S.FAILSAFE, None)
 for _s in State:
     if _s is not S.STOPPED:
         TRANSITIONS[(_s, E.STOP)] = (S.STOPPED, None)
@@ -92,7 +116,8 @@ ACTIONS: dict[State, str] = {
     S.READY: "none",
     S.TAKING_OFF: "arm_and_takeoff",
     S.AVOIDING: "start_offboard",
-    S.HOLDING: "hold",  # stop offboard streaming, BRAKE/LOITER
+    S.HOLDING: "hold",  # end the setpoint stream, then BRAKE (retried until accepted)
+    S.GPS_HOLD: "hold",
     S.LANDING: "land",
     S.LANDED: "none",
     S.PILOT: "release",  # end the setpoint stream at once, never touch the mode

@@ -36,15 +36,19 @@ class BeaconReceiver:
         self.counters: dict[str, int] = {"datagrams": 0}
         self._last_logged: dict[str, float] = {}
 
-    def handle(self, data: bytes, rx_time_s: float) -> str:
-        """File one datagram; returns ``accepted`` or the reason it was dropped."""
+    def handle(self, data: bytes, rx_time_s: float, rx_clock_us: int | None = None) -> str:
+        """File one datagram; returns ``accepted`` or the reason it was dropped.
+
+        ``rx_clock_us``: our reading of the senders' timestamp clock (wall time, in µs), for
+        the table's freshness window; needed only when the table has one.
+        """
         self.counters["datagrams"] += 1
         try:
             decoded = beacon_codec.decode(data, self.key)
         except BeaconError as exc:
             reason = f"bad_{exc.reason}"
         else:
-            verdict = self.table.offer(decoded, rx_time_s)
+            verdict = self.table.offer(decoded, rx_time_s, rx_clock_us=rx_clock_us)
             if verdict is Verdict.ACCEPTED:
                 return "accepted"
             reason = verdict.value
@@ -86,44 +90,63 @@ def open_socket(address: str, port: int, interface: str = "0.0.0.0") -> socket.s
     return sock
 
 
-class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, on_datagram: Callable[[bytes], None]) -> None:
-        self.on_datagram = on_datagram
-        self.send_errors = 0
-
-    def datagram_received(self, data: bytes, addr) -> None:
-        self.on_datagram(data)
-
-    def error_received(self, exc: Exception) -> None:
-        self.send_errors += 1
+MAX_DATAGRAMS_PER_WAKE = 256  # bounded work per wake-up: a flood cannot starve the tick
 
 
 class BeaconTransport:
-    """Send encoded beacons, hand every received datagram to ``on_datagram``."""
+    """Send encoded beacons, hand every received datagram to ``on_datagram``.
+
+    Reads with ``loop.add_reader`` and drains up to ``MAX_DATAGRAMS_PER_WAKE`` datagrams per
+    wake-up (asyncio's datagram transport reads one per loop iteration, which under a flood
+    of 20 000 packets/s costs more in loop overhead than the decoding itself). Whatever the
+    kernel cannot buffer (1 MiB) it drops; ``received`` counts what we read.
+    """
 
     def __init__(self, address: str, port: int, interface: str = "0.0.0.0",
                  send_port: int | None = None) -> None:
         self.destination = (address, send_port or port)
         self._sock = open_socket(address, port, interface)
-        self._transport: asyncio.DatagramTransport | None = None
-        self._protocol: _Protocol | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._on_datagram: Callable[[bytes], None] | None = None
         self.sent = 0
         self.send_failures = 0
+        self.received = 0
+        self.receive_errors = 0
 
     async def start(self, on_datagram: Callable[[bytes], None]) -> None:
-        loop = asyncio.get_running_loop()
-        self._transport, self._protocol = await loop.create_datagram_endpoint(
-            lambda: _Protocol(on_datagram), sock=self._sock)
+        self._loop = asyncio.get_running_loop()
+        self._on_datagram = on_datagram
+        self._loop.add_reader(self._sock.fileno(), self._drain)
+
+    def _drain(self) -> None:
+        recv = self._sock.recv
+        handle = self._on_datagram
+        for _ in range(MAX_DATAGRAMS_PER_WAKE):
+            try:
+                data = recv(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. an ICMP error queued for an earlier send
+                self.receive_errors += 1
+                continue
+            self.received += 1
+            try:
+                handle(data)
+            except Exception as exc:  # the receive path never raises; if it did, count, go on
+                self.receive_errors += 1
+                log.error("receive_path_error", error=repr(exc))
 
     def send(self, packet: bytes) -> None:
         try:
-            self._transport.sendto(packet, self.destination)
+            self._sock.sendto(packet, self.destination)
             self.sent += 1
-        except OSError:
+        except OSError:  # buffer full, no route: UDP may drop, we count it
             self.send_failures += 1
 
     def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
-        else:
-            self._sock.close()
+        if self._loop is not None and not self._loop.is_closed():
+            try:
+                self._loop.remove_reader(self._sock.fileno())
+            except (ValueError, OSError):
+                pass
+        self._sock.close()

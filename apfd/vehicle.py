@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -57,6 +58,8 @@ class Telemetry:
     gps_fix: int = 0
     satellites: int = 0
     gps_s: float = 0.0
+    gps_h_acc_m: float = math.nan  # GPS_RAW_INT h_acc: the receiver's horizontal uncertainty
+    raw_gps_s: float = 0.0
     in_air: bool = False
     in_air_s: float = 0.0
     global_position_ok: bool = False
@@ -112,6 +115,10 @@ class MavsdkVehicle:
         self._tasks: list[asyncio.Task] = []
         self._link_changed = asyncio.Event()
         self._offboard_active = False
+        # Native setpoint calls (executor threads) and the plugin's destruction (the loop,
+        # or the watchdog thread) never overlap: a destroyed plugin is never called.
+        self._stream_lock = threading.Lock()
+        self.streams_requested = 0
 
     # --- connection ---------------------------------------------------------------
     async def connect(self, url: str, timeout_s: float) -> None:
@@ -163,6 +170,11 @@ class MavsdkVehicle:
         def on_gps(g) -> None:
             tel.gps_fix, tel.satellites, tel.gps_s = int(g.fix_type), int(g.num_satellites), now()
 
+        def on_raw_gps(g) -> None:
+            h = float(g.horizontal_uncertainty_m)
+            tel.gps_h_acc_m = h if math.isfinite(h) and h > 0 else math.nan
+            tel.raw_gps_s = now()
+
         def on_in_air(a) -> None:
             tel.in_air, tel.in_air_s = bool(a), now()
 
@@ -191,6 +203,7 @@ class MavsdkVehicle:
             (t.subscribe_position, on_position), (t.subscribe_velocity_ned, on_velocity),
             (t.subscribe_heading, on_heading), (t.subscribe_armed, on_armed),
             (t.subscribe_flight_mode, on_mode), (t.subscribe_gps_info, on_gps),
+            (t.subscribe_raw_gps, on_raw_gps),
             (t.subscribe_in_air, on_in_air), (t.subscribe_health, on_health),
             (t.subscribe_home, on_home), (t.subscribe_status_text, on_status),
             (self._transponder.subscribe_transponder, on_adsb),
@@ -202,6 +215,7 @@ class MavsdkVehicle:
     async def request_streams(self) -> None:
         """Ask for every stream we use; ArduPilot sends nothing else (again after a reboot)."""
         t = self._telemetry_plugin
+        self.streams_requested += 1
         for name, rate in self.STREAM_RATES_HZ.items():
             try:
                 await getattr(t, f"set_rate_{name}")(rate)
@@ -261,8 +275,16 @@ class MavsdkVehicle:
         from mavsdk.plugins.offboard import VelocityNedYaw
 
         # Yaw is obeyed: pass the current heading, or the vehicle turns north.
-        await self._offboard.set_velocity_ned(
-            VelocityNedYaw(cmd.north_m_s, cmd.east_m_s, cmd.down_m_s, self.telemetry.heading_deg))
+        setpoint = VelocityNedYaw(cmd.north_m_s, cmd.east_m_s, cmd.down_m_s, self.telemetry.heading_deg)
+        wrapper = self._offboard
+
+        def call() -> None:
+            with self._stream_lock:
+                if wrapper is not self._offboard:
+                    return  # released meanwhile (pilot, link loss, watchdog): send nothing
+                wrapper._plugin.set_velocity_ned(setpoint)
+
+        await asyncio.get_running_loop().run_in_executor(None, call)
 
     async def stop_offboard(self) -> None:
         """Stop MAVSDK's setpoint stream (on ArduCopter this also switches to BRAKE)."""
@@ -281,8 +303,9 @@ class MavsdkVehicle:
 
         if self._offboard is None:
             return
-        old, self._offboard = self._offboard, OffboardAsync(self._system)
-        old._plugin.destroy()
+        with self._stream_lock:
+            old, self._offboard = self._offboard, OffboardAsync(self._system)
+            old._plugin.destroy()
         self._offboard_active = False
 
     def stop_stream_now(self) -> None:

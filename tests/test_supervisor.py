@@ -39,9 +39,11 @@ def test_link_loss_and_return():
 
 
 def test_gps_loss_holds():
-    assert next_state(State.AVOIDING, Event.GPS_BAD, ALL_OFF) is State.HOLDING
-    assert next_state(State.HOLDING, Event.GPS_OK, ALL_OFF) is None
-    assert next_state(State.HOLDING, Event.GPS_OK, {**ALL_OFF, "resume_after_gps": True}) is State.AVOIDING
+    # A GPS hold is its own state, so that only it (not a link-loss or restart hold) resumes on GPS.
+    assert next_state(State.AVOIDING, Event.GPS_BAD, ALL_OFF) is State.GPS_HOLD
+    assert next_state(State.GPS_HOLD, Event.GPS_OK, ALL_OFF) is State.HOLDING
+    assert next_state(State.GPS_HOLD, Event.GPS_OK, {**ALL_OFF, "resume_after_gps": True}) is State.AVOIDING
+    assert next_state(State.HOLDING, Event.GPS_OK, {**ALL_OFF, "resume_after_gps": True}) is None
 
 
 def test_restart_in_flight_never_takes_off_again():
