@@ -69,6 +69,7 @@ class StackPlan:
     with_reference: bool = True
     timeout_s: float = 600.0
     base_config: dict[str, Any] = field(default_factory=dict)  # merged under each daemon's config
+    start_delay_s: float = TAKEOFF_ALLOWANCE_S  # from launch to the common mission start
 
 
 @dataclass
@@ -248,7 +249,7 @@ def _collect(plan: StackPlan, procs: list[subprocess.Popen], paths: dict, start_
 async def run_async(plan: StackPlan, seed: int = 0, out_dir: Path | None = None,
                     progress: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> StackResult:
     out_dir = Path(out_dir or tempfile.mkdtemp(prefix=f"apfd-stack-{plan.name}-"))
-    start_time = time.time() + TAKEOFF_ALLOWANCE_S
+    start_time = time.time() + plan.start_delay_s
     groups = {"avoid": plan.vehicles}
     if plan.with_reference:
         groups["reference"] = [VehicleSpec(v.id, v.start_ne, v.waypoints_ne, False, v.apf, v.gps_error_m,
@@ -344,12 +345,14 @@ def _tracks(run: StackRun, plan: StackPlan):
 
 
 def run_scenario(scenario, seed: int = 0, *, progress: Callable[[str], None] | None = None,
-                 out_dir: Path | None = None, with_reference: bool = True, base_config: dict | None = None):
+                 out_dir: Path | None = None, with_reference: bool = True, base_config: dict | None = None,
+                 start_delay_s: float = TAKEOFF_ALLOWANCE_S):
     """Fly a scenario on the full stack (and its reference at the same time): RunResult."""
     from apfd.sim.tracks import RunResult
 
     say = progress or (lambda s: None)
     plan = plan_from_scenario(scenario, with_reference, base_config)
+    plan.start_delay_s = start_delay_s
     t0 = time.monotonic()
     res = run(plan, seed, out_dir, say)
     wall = time.monotonic() - t0
