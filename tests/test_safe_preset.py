@@ -194,3 +194,19 @@ def test_paper_preset_loses_separation_in_the_same_closed_loop():
     # speed falls below d / timeToReact), repulsion vanishes and they creep together.
     _, _, _, min_d = _fly_pair(PAPER, steps_s=90.0)
     assert min_d < 15.0
+
+
+def test_the_feature_doc_states_the_presets_values():
+    """docs/controller-features.md names every safe parameter with its value: no drift."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "controller-features.md").read_text()
+    stated = dict(re.findall(r"`(\w+)` \(([^)]+)\)", text))
+    assert len(stated) >= 18
+    for name, value in stated.items():
+        actual = getattr(SAFE, name)
+        if isinstance(actual, bool):
+            assert value == str(actual).lower(), name
+        else:
+            assert float(value) == pytest.approx(actual), name
