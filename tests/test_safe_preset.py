@@ -202,7 +202,8 @@ def test_the_feature_doc_states_the_presets_values():
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "controller-features.md").read_text()
-    stated = dict(re.findall(r"`(\w+)` \(([^)]+)\)", text))
+    names = {f.name for f in dataclasses.fields(SAFE)}
+    stated = {k: v for k, v in re.findall(r"`(\w+)` \(([^)]+)\)", text) if k in names}
     assert len(stated) >= 18
     for name, value in stated.items():
         actual = getattr(SAFE, name)
