@@ -885,6 +885,12 @@ def _progress_for(args: argparse.Namespace, size_bytes: int) -> ProgressBar:
     return ProgressBar(enabled=enabled)
 
 
+def _say(args: argparse.Namespace) -> Callable[[str], None]:
+    """Where the table goes: stdout, or stderr when the JSON goes to stdout."""
+    stream = sys.stderr if args.json == "-" else sys.stdout
+    return lambda text: print(text, file=stream)
+
+
 def _write_json(doc: dict, target: str) -> None:
     text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
     if target == "-":
@@ -907,9 +913,10 @@ def run_flightlogs(args: argparse.Namespace, paths: list[str]) -> int:
     finally:
         bar.close()
     vehicles = sorted({r.run.vehicle_id for r in reps})
-    print(f"apfd-replay: {len(reps)} run(s) of vehicle(s) {', '.join(map(str, vehicles))}")
+    say = _say(args)
+    say(f"apfd-replay: {len(reps)} run(s) of vehicle(s) {', '.join(map(str, vehicles))}")
     for rep in reps:
-        print(format_run(rep))
+        say(format_run(rep))
     doc = {"tool": "apfd-replay", "source": "flightlog", "set": list(args.set),
            "bit_exact": all(r.bit_exact for r in reps), "runs": [r.summary() for r in reps]}
     if args.plot:
@@ -917,7 +924,7 @@ def run_flightlogs(args: argparse.Namespace, paths: list[str]) -> int:
         for rep in reps:
             written += plot_run(rep, Path(args.plot), _plot_prefix(rep, reps))
         doc["plots"] = [str(p) for p in written]
-        print(f"plots: {', '.join(str(p) for p in written)}")
+        say(f"plots: {', '.join(str(p) for p in written)}")
     if args.csv:
         write_csv(reps, Path(args.csv))
     if args.json:

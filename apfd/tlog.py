@@ -552,11 +552,12 @@ def run_cli(args: argparse.Namespace, paths: list[str]) -> int:
         raise replay.ReplayError(str(exc)) from None
     finally:
         bar.close()
-    print(format_summary(doc))
+    say = replay._say(args)
+    say(format_summary(doc))
     if args.plot:
         written = plot(g, tracks, reps, Path(args.plot))
         doc["plots"] = [str(p) for p in written]
-        print(f"plots: {', '.join(str(p) for p in written)}")
+        say(f"plots: {', '.join(str(p) for p in written)}")
     if args.csv:
         write_csv(reps, Path(args.csv))
     if args.json:

@@ -355,3 +355,9 @@ def test_progress_shown_when_forced(tmp_path, capsys):
     assert rc == 0 and "100%" in err
     rc, _, err = _run([str(p)], capsys)  # a small log on a non-TTY stderr: no bar
     assert rc == 0 and "%" not in err
+
+
+def test_json_to_stdout_sends_the_table_to_stderr(tmp_path, capsys):
+    p = write_synthetic_log(tmp_path, n_ticks=30)
+    rc, out, err = _run([str(p), "--json", "-", "--no-progress"], capsys)
+    assert rc == 0 and json.loads(out)["runs"][0]["ticks"] == 30 and "bit-exact: yes" in err
