@@ -363,6 +363,7 @@ class Divergence:
     recorded: list[float] | None
     replayed: list[float] | None
     differs: list[str]
+    utc: str | None = None  # wall-clock time of the tick (from the start record), for people
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -510,6 +511,14 @@ def _intervals(flags: list[bool], t: list[float], period_s: float) -> list[tuple
     return out
 
 
+def _utc(start: dict, t_s: float) -> str | None:
+    wall, mono = start.get("wall_time_s"), start.get("t_s")
+    if not isinstance(wall, (int, float)) or not isinstance(mono, (int, float)):
+        return None
+    unix = wall + (t_s - mono)
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(unix)) + f".{int(unix % 1 * 1000):03d}Z"
+
+
 def replay_run(run: RunLog, cf: Counterfactual | None = None, progress: ProgressBar | None = None,
                keep_series: bool = True) -> RunReplay:
     """Re-run :func:`apfd.tick.step` over every tick of ``run``; with ``cf``, the what-if too.
@@ -575,12 +584,13 @@ def replay_run(run: RunLog, cf: Counterfactual | None = None, progress: Progress
             if rep.first_divergence is None:
                 which = [n for n, a, b in (("input.memory", inp.memory, prev[1].memory),
                                            ("input.progress", inp.progress, prev[1].progress)) if a != b]
-                rep.first_divergence = Divergence(index, inp.t_s, t_rel, str(path), lineno, None, None, which)
+                rep.first_divergence = Divergence(index, inp.t_s, t_rel, str(path), lineno, None, None, which,
+                                                  _utc(run.start, inp.t_s))
         elif prev is not None and not carried and (inp.memory != prev[0].memory or inp.progress != prev[0].progress):
             rep.chain_breaks += 1  # changed, yet not by the previous tick
             if rep.first_divergence is None:
                 rep.first_divergence = Divergence(index, inp.t_s, t_rel, str(path), lineno, None, None,
-                                                  ["input.memory"])
+                                                  ["input.memory"], _utc(run.start, inp.t_s))
 
         out = tick.step(inp, plan, params, run.vehicle_id)
         out_rec = tick.output_record(out)
@@ -590,7 +600,8 @@ def replay_run(run: RunLog, cf: Counterfactual | None = None, progress: Progress
             rep.divergent_ticks += 1
             if rep.first_divergence is None:
                 rep.first_divergence = Divergence(index, inp.t_s, t_rel, str(path), lineno, _cmd(rec_out),
-                                                  out_rec["command"], differs[:MAX_DIFF_PATHS])
+                                                  out_rec["command"], differs[:MAX_DIFF_PATHS],
+                                                  _utc(run.start, inp.t_s))
         prev = (inp, out)
         rec_cmd = _cmd(rec_out) or [math.nan] * 3
         rec_avoid = _avoiding(rec_out)
@@ -623,7 +634,7 @@ def replay_run(run: RunLog, cf: Counterfactual | None = None, progress: Progress
                 if rep.cf_first_change is None:
                     rep.cf_first_change = Divergence(
                         index, inp.t_s, t_rel, str(path), lineno, rec_cmd, cf_cmd,
-                        diff_paths(rec_out, tick.output_record(cf_out))[:MAX_DIFF_PATHS])
+                        diff_paths(rec_out, tick.output_record(cf_out))[:MAX_DIFF_PATHS], _utc(run.start, inp.t_s))
                 diff = math.dist(cf_cmd, rec_cmd)
                 if diff > rep.cf_max_diff_m_s:
                     rep.cf_max_diff_m_s, rep.cf_t_max_diff_s = diff, t_rel
@@ -697,7 +708,8 @@ def format_run(rep: RunReplay) -> str:
                  f"chain break(s); {_f(s['replay_ticks_per_s'], 0)} ticks/s)")
     d = rep.first_divergence
     if d is not None:
-        lines.append(f"  first divergence: tick {d.tick} at t+{d.t_rel_s:.3f} s ({Path(d.file).name}:{d.line})")
+        lines.append(f"  first divergence: tick {d.tick} at t+{d.t_rel_s:.3f} s, {d.utc or '?'} "
+                     f"({Path(d.file).name}:{d.line})")
         lines.append(f"    recorded {_cmd_text(d.recorded)}")
         lines.append(f"    replayed {_cmd_text(d.replayed)}")
         lines.append(f"    differs: {', '.join(d.differs)}")

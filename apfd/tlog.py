@@ -35,10 +35,8 @@ from __future__ import annotations
 import argparse
 import bisect
 import dataclasses
-import json
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+from datetime import datetime, timezone
 import json
 import math
 from pathlib import Path
@@ -132,6 +133,9 @@ def test_altered_recorded_command_is_reported_at_its_tick(stack_logs, tmp_path, 
     assert d["t_s"] == rec["t_s"]
     assert d["differs"] == ["command"]
     assert d["recorded"] == rec["out"]["command"] and d["replayed"] == original
+    start = json.loads(lines[0])
+    wall = datetime.fromtimestamp(start["wall_time_s"] + rec["t_s"] - start["t_s"], tz=timezone.utc)
+    assert d["utc"][:19] == wall.strftime("%Y-%m-%dT%H:%M:%S")
     assert f"first divergence: tick {k}" in text
 
 
