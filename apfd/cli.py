@@ -12,6 +12,8 @@ import sys
 from apfd import config as config_mod
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+SITL_BASE_PORT = 14550  # MAVProxy's first output for `sim_vehicle.py -I 0`
+SITL_MAX_INSTANCE = (65535 - SITL_BASE_PORT) // 10  # 5098: the port must exist
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -22,7 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true", help="validate the config and exit (0 ok, 2 errors)")
     p.add_argument("--sitl", action="store_true",
                    help="defaults for ArduPilot SITL: listen on UDP 14550+10*N, id N+1, beacons on loopback")
-    p.add_argument("--instance", type=int, default=0, metavar="N", help="SITL instance (with --sitl)")
+    p.add_argument("--instance", type=int, default=None, metavar="N",
+                   help=f"SITL instance 0..{SITL_MAX_INSTANCE} (with --sitl; default 0)")
     p.add_argument("--shadow", action="store_true", help="compute and log every command, send none")
     p.add_argument("--passive", action="store_true", help="only beacon; never command the vehicle")
     return p
@@ -30,8 +33,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def sitl_overrides(instance: int) -> tuple[str, ...]:
     """Config values that match `sim_vehicle.py -I N` (see docs/sitl.md)."""
+    if not 0 <= instance <= SITL_MAX_INSTANCE:
+        raise config_mod.ConfigError(
+            [f"--instance {instance}: expected 0..{SITL_MAX_INSTANCE} (UDP port 14550 + 10*N)"])
     return (
-        f"vehicle.connection=udpin://0.0.0.0:{14550 + 10 * instance}",
+        f"vehicle.connection=udpin://0.0.0.0:{SITL_BASE_PORT + 10 * instance}",
         f"vehicle.id={instance + 1}",
         "vehicle.connect_timeout_s=120",
         "beacon.address=127.255.255.255",
@@ -41,8 +47,10 @@ def sitl_overrides(instance: int) -> tuple[str, ...]:
 
 def load_config(args: argparse.Namespace) -> config_mod.Config:
     overrides: tuple[str, ...] = ()
+    if args.instance is not None and not args.sitl:
+        raise config_mod.ConfigError(["--instance needs --sitl"])
     if args.sitl:
-        overrides += sitl_overrides(args.instance)
+        overrides += sitl_overrides(args.instance or 0)
     if args.shadow:
         overrides += ("safety.mode=shadow",)
     if args.passive:

@@ -15,12 +15,12 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from daemon_harness import running_daemon, ticks
+from daemon_harness import running_daemon
 
 from apfd.sdnotify import NotifyListener, NotifyMessage
 
@@ -83,7 +83,7 @@ class Collector(threading.Thread):
         with self._lock:
             return list(self.received)
 
-    def wait_for(self, key: str, value: str, timeout_s: float, output: callable) -> Received:
+    def wait_for(self, key: str, value: str, timeout_s: float, output: Callable[[], str]) -> Received:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             for r in self.snapshot():
@@ -177,15 +177,14 @@ def test_pings_keep_the_watchdog_fed_while_flying_on_time(flight: Flight) -> Non
 
 
 def _stall_start_s(flight: Flight) -> float:
-    """When the stalled control tick began (flight-log time, the shared monotonic clock).
+    """When the control loop blocked (the hook's flight-log record, on the shared clock).
 
-    The hook blocks inside one tick, after its watchdog decision: that tick is logged with
-    its start time, and the next logged tick is a stall's length later.
+    The hook blocks inside one tick, after that tick's watchdog decision.
     """
-    times = [float(t["t_s"]) for t in ticks(flight.records)]
-    starts = [a for a, b in zip(times, times[1:]) if b - a >= STALL_S]
-    assert len(starts) == 1, f"expected one {STALL_S} s gap in the ticks, found {len(starts)}"
-    return starts[0]
+    stalls = [r for r in flight.records if r.get("kind") == "test_stall"]
+    assert len(stalls) == 1, f"expected one test_stall record, found {len(stalls)}"
+    assert stalls[0]["seconds"] == STALL_S
+    return float(stalls[0]["t_s"])
 
 
 def test_a_stalled_loop_sends_no_pings_until_it_is_on_time_again(flight: Flight) -> None:
