@@ -208,6 +208,7 @@ class Daemon:
         self.flight_log.write("start", {
             "schema": flightlog.SCHEMA, "vehicle_id": cfg.vehicle.id, "epoch": self.epoch,
             "params": _params_record(self.params), "mode": cfg.safety.mode,
+            "rate_hz": cfg.apf.rate_hz, "avoid": cfg.apf.avoid,
             "mission": {"arrival_radius_m": cfg.mission.arrival_radius_m, "altitude_m": cfg.mission.altitude_m},
             "authenticated": self.keyring is not None, "safety": self.safety,
             "wall_time_s": time.time(), "t_s": time.monotonic(),

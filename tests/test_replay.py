@@ -38,7 +38,7 @@ def stack_logs(tmp_path_factory) -> list[Path]:
         "vehicles": [{"id": 0, "start": {"north": 0, "east": 0}, "waypoints": [{"north": 120, "east": 0}]},
                      {"id": 1, "start": {"north": 120, "east": 1}, "waypoints": [{"north": 0, "east": 1}]}]})
     out = tmp_path_factory.mktemp("stack")
-    res = stack.run_scenario(sc, 0, out_dir=out, with_reference=False)
+    res = stack.run_scenario(sc, 0, out_dir=out, with_reference=False, start_delay_s=25)
     assert res.info["failed_daemons"] == {}, res.info
     logs = sorted(out.glob("avoid/flightlogs-*/*.jsonl"))
     assert len(logs) == 2, logs
