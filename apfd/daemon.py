@@ -228,6 +228,7 @@ class Daemon:
         if os.environ.get("APFD_TEST_STALL_SIGNAL") == "1":  # test hook: SIGUSR1 blocks the loop
             loop.add_signal_handler(signal.SIGUSR1, self._request_stall)
         self.watchdog.start()
+        self.notifier.status(self.state.value)  # systemctl status shows "connecting" at once
         log.info("starting", vehicle_id=self.cfg.vehicle.id, connection=self.cfg.vehicle.connection,
                  preset=self.params.preset, mode=self.cfg.safety.mode, log=str(self.flight_log.path))
         try:
@@ -252,6 +253,7 @@ class Daemon:
 
     def _on_signal(self, sig: int) -> None:
         log.info("signal", signal=signal.Signals(sig).name)
+        self._stopped_from = f"{self.state.value} ({signal.Signals(sig).name})"
         self._set_state(State.STOPPED, Event.STOP)
         self._stop.set()
 
@@ -260,7 +262,7 @@ class Daemon:
 
     async def _shutdown(self) -> None:
         """The one way out: stop streaming, hold if we were commanding, flush, tell systemd."""
-        self.notifier.stopping(f"stopping from {self.state.value}")
+        self.notifier.stopping(f"stopping from {getattr(self, '_stopped_from', self.state.value)}")
         if self._action_task is not None:
             self._action_task.cancel()
             with contextlib.suppress(BaseException):
