@@ -41,6 +41,10 @@ class RunningDaemon:
     log_dir: Path
     beacon_port: int
     output_path: Path
+    extra_args: list[str] = None  # type: ignore[assignment]
+    env: dict | None = None
+    runs: int = 1
+    _out: Any = None
 
     def records(self) -> list[dict]:
         files = sorted(self.log_dir.glob("*.jsonl"))
@@ -79,6 +83,36 @@ class RunningDaemon:
     def wait_exit(self, timeout_s: float = 20.0) -> int:
         return self.proc.wait(timeout=timeout_s)
 
+    # --- restart safety and friends ------------------------------------------------------
+    def kill(self) -> float:
+        """SIGKILL the daemon (as a crash or the OOM killer would); returns the wall time."""
+        t = time.time()
+        self.proc.kill()
+        self.proc.wait(10)
+        return t
+
+    def start_again(self, extra_args: list[str] | None = None, env: dict | None = None) -> None:
+        """Start a new daemon on the same config and autopilot (as systemd would)."""
+        self.runs += 1
+        self.output_path = self.output_path.with_name(f"{self.output_path.stem.split('.')[0]}.{self.runs}.out")
+        self._out = open(self.output_path, "wb")
+        self.proc = _spawn_daemon(self.cfg_path, self._out, extra_args or self.extra_args, env or self.env)
+
+    def stop_record(self) -> dict:
+        stops = [r for r in self.records() if r.get("kind") == "stop"]
+        assert stops, f"no stop record in the flight log\n{self.output()[-2000:]}"
+        return stops[-1]
+
+    def rss_kb(self) -> int:
+        return rss_kb(self.proc.pid)
+
+    def inject(self, packets: list[bytes]) -> None:
+        """Send datagrams to the daemon's beacon port (loopback broadcast, as a peer would)."""
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+            for p in packets:
+                s.sendto(p, ("127.255.255.255", self.beacon_port))
+
 
 def base_config(tmp: Path, vehicle_id: int, mav_port: int, beacon_port: int) -> dict:
     return {
@@ -104,22 +138,90 @@ def running_daemon(tmp: Path, overrides: dict | None = None, ap_args: list[str] 
     cfg_path.write_text(yaml.safe_dump(cfg))
     out_path = tmp / f"apfd-{vehicle_id}.out"
     out = open(out_path, "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "apfd", "--config", str(cfg_path), *(extra_args or [])],
-                            stdout=out, stderr=subprocess.STDOUT, cwd=REPO,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
-    d = RunningDaemon(proc, ap, cfg_path, Path(cfg["log"]["dir"]), beacon_port, out_path)
+    proc = _spawn_daemon(cfg_path, out, extra_args, env)
+    d = RunningDaemon(proc, ap, cfg_path, Path(cfg["log"]["dir"]), beacon_port, out_path,
+                      list(extra_args or []), env, 1, out)
     try:
         yield d
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
+        if d.proc.poll() is None:
+            d.proc.send_signal(signal.SIGTERM)
             try:
-                proc.wait(15)
+                d.proc.wait(15)
             except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+                d.proc.kill()
+                d.proc.wait(5)
+        d._out.close()
         out.close()
         stop_fakeap(ap)
+
+
+def _spawn_daemon(cfg_path: Path, out: Any, extra_args: list[str] | None, env: dict | None) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "apfd", "--config", str(cfg_path), *(extra_args or [])],
+                            stdout=out, stderr=subprocess.STDOUT, cwd=REPO,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
+
+
+def rss_kb(pid: int) -> int:
+    """Resident set size of a process, from /proc/PID/status (VmRSS, kB)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError(f"no VmRSS for pid {pid}")
+
+
+def run_cli(args: list[str], timeout_s: float = 30.0, env: dict | None = None) -> subprocess.CompletedProcess:
+    """``python -m apfd ARGS`` to completion, output captured (for refused starts)."""
+    return subprocess.run([sys.executable, "-m", "apfd", *args], capture_output=True, text=True, cwd=REPO,
+                          timeout=timeout_s, env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
+
+
+def report_metric(name: str, data: dict) -> None:
+    """Measured numbers for tools/safety_report: written only when APFD_SAFETY_METRICS names a dir."""
+    out = os.environ.get("APFD_SAFETY_METRICS")
+    if out:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        (Path(out) / f"{name}.json").write_text(json.dumps(data, indent=1, sort_keys=True))
+
+
+class Pilot:
+    """A second GCS on the fake autopilot (pymavlink), standing in for a pilot's RC and
+    ground station: arm, take off, switch modes, without apfd."""
+
+    def __init__(self, ap: FakeAp) -> None:
+        from pymavlink import mavutil
+
+        host, port = ap.ready["mavlink"]
+        self.mav = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=200, source_component=1)
+        self.target = ap.sysid
+
+    def _command(self, command: int, *params: float, timeout_s: float = 2.0) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.mav.command_long_send(self.target, 1, command, 0, *p)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.mav.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+            if msg is not None and msg.command == command:
+                return int(msg.result)
+        return -1
+
+    def heartbeat(self) -> None:
+        self.mav.mav.heartbeat_send(6, 8, 0, 0, 0)  # a GCS
+
+    def takeoff(self, altitude_m: float, timeout_s: float = 30.0) -> None:
+        """GUIDED, arm (retried while the EKF settles), NAV_TAKEOFF; waits for the altitude."""
+        deadline = time.monotonic() + timeout_s
+        self.heartbeat()
+        while self._command(176, 1, 4) != 0:  # DO_SET_MODE GUIDED
+            assert time.monotonic() < deadline, "GUIDED refused"
+            time.sleep(0.5)
+        while self._command(400, 1) != 0:  # ARM
+            assert time.monotonic() < deadline, "arming refused"
+            time.sleep(0.5)
+        assert self._command(22, 0, 0, 0, 0, 0, 0, altitude_m) == 0, "takeoff refused"
+
+    def close(self) -> None:
+        self.mav.close()
 
 
 @contextmanager
@@ -155,4 +257,9 @@ def ticks(records: list[dict]) -> list[dict]:
     return [r for r in records if r.get("kind") == "tick"]
 
 
-__all__ = ["running_daemon", "beacon_listener", "ticks", "json"]
+__all__ = ["running_daemon", "beacon_listener", "ticks", "json", "rss_kb", "run_cli", "report_metric",
+           "Pilot", "states_of"]
+
+
+def states_of(records: list[dict]) -> list[str]:
+    return [r["state"] for r in records if r.get("kind") == "state"]
