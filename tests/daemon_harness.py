@@ -209,7 +209,7 @@ class Pilot:
         self.mav.mav.heartbeat_send(6, 8, 0, 0, 0)  # a GCS
 
     def takeoff(self, altitude_m: float, timeout_s: float = 30.0) -> None:
-        """GUIDED, arm (retried while the EKF settles), NAV_TAKEOFF; waits for the altitude."""
+        """GUIDED, arm (retried while the EKF settles), NAV_TAKEOFF (accepted; the climb goes on)."""
         deadline = time.monotonic() + timeout_s
         self.heartbeat()
         while self._command(176, 1, 4) != 0:  # DO_SET_MODE GUIDED

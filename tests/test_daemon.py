@@ -73,3 +73,44 @@ def test_autopilot_silence_is_reported_and_commanding_stops(tmp_path):
         recs = d.records()
     lost = [r for r in recs if r.get("kind") == "tick" and r["state"] in ("link_lost", "holding")]
     assert not any(t["sent"] for t in lost)
+
+
+# --- modes for the field -------------------------------------------------------------------
+
+def test_shadow_computes_and_logs_every_command_and_sends_none(tmp_path):
+    from daemon_harness import Pilot
+
+    with running_daemon(tmp_path, {"mission": {"altitude_m": 5}}, extra_args=["--shadow"]) as d:
+        d.wait_state("ready", 30)
+        pilot = Pilot(d.ap)  # the pilot flies: apfd only watches
+        try:
+            pilot.takeoff(5.0)
+        finally:
+            pilot.close()
+        d.wait_state("avoiding", 30)
+        d.wait_for(lambda: len([t for t in ticks(d.records()) if t["state"] == "avoiding"]) > 30, 10,
+                   "shadow ticks")
+        status = d.ap.ctl.status()
+        d.signal(signal.SIGTERM)
+        assert d.wait_exit(20) == 0
+        recs = d.records()
+    assert status["counters"]["setpoints"] == 0
+    shadow = [t for t in ticks(recs) if t["state"] == "avoiding"]
+    assert not any(t["sent"] for t in shadow)
+    # The commands it would have sent: toward the waypoint 150 m north.
+    assert all(t["out"]["command"][0] > 1.0 for t in shadow[5:])
+    assert recs[0]["mode"] == "shadow" and recs[-1]["counters"]["commands_sent"] == 0
+
+
+def test_passive_only_beacons_never_arms_or_commands(tmp_path):
+    with running_daemon(tmp_path, {}, extra_args=["--passive"]) as d, beacon_listener(d.beacon_port) as collect:
+        d.wait_state("passive", 30)
+        beacons = collect(3.0)
+        status = d.ap.ctl.status()
+        d.signal(signal.SIGTERM)
+        assert d.wait_exit(20) == 0
+        recs = d.records()
+    assert len(beacons) >= 10 and {b.sender_id for b in beacons} == {1}  # 5 Hz
+    assert not status["armed"] and status["mode_name"] == "STABILIZE"
+    assert status["counters"]["setpoints"] == 0
+    assert not ticks(recs) and [r["state"] for r in recs if r.get("kind") == "state"] == ["passive", "stopped"]
