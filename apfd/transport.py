@@ -46,7 +46,8 @@ class BeaconReceiver:
         try:
             decoded = beacon_codec.decode(data, self.key)
         except BeaconError as exc:
-            reason = f"bad_{exc.reason}"
+            # Counter names: bad_<codec reason> (bad_length, bad_unknown_key, bad_tag, ...).
+            reason = exc.reason if exc.reason.startswith("bad_") else f"bad_{exc.reason}"
         else:
             verdict = self.table.offer(decoded, rx_time_s, rx_clock_us=rx_clock_us)
             if verdict is Verdict.ACCEPTED:
