@@ -1,0 +1,236 @@
+"""A real daemon under load: one ``apfd`` against one fake autopilot, flying a long leg,
+while simulated neighbours beacon at it and, last, a spoofed flood arrives.
+
+Phases, one after the other in one flight (each measured over a window after a warm-up):
+``idle`` (no neighbours), ``n10``, ``n100`` (authenticated vehicles at 5 Hz, sent by
+:mod:`apfd.bench.traffic`), ``n100+flood`` (the same plus spoofed packets at
+``flood_rate``). Per window: tick lateness from the daemon's own flight log (every tick
+record carries ``lateness_s``, measured on the monotonic clock, which this process shares),
+the daemon's CPU (utime + stime from /proc over the window, as a share of one core) and its
+resident memory (VmRSS at the end of the window, VmHWM the peak so far). The daemon's stop
+record gives its receive counters, from which the flood's kernel drops follow.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import yaml
+
+from apfd import flightlog
+from apfd.bench import procstat
+
+HOME = (39.4816, -0.3462, 30.0)
+LEG_NORTH_M = 20_000.0  # far enough that the mission never ends during the benchmark
+TICK_PERIOD_S = 0.1
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 15.0) -> int | None:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return proc.returncode
+
+
+class _LogTail:
+    """Reads whole new lines of the daemon's flight log as they are written."""
+
+    def __init__(self, directory: Path) -> None:
+        self.dir = directory
+        self.offsets: dict[Path, int] = {}
+        self.states: list[str] = []
+
+    def poll(self) -> None:
+        for path in sorted(self.dir.glob("*.jsonl")):
+            off = self.offsets.get(path, 0)
+            with open(path, "rb") as f:
+                f.seek(off)
+                data = f.read()
+            end = data.rfind(b"\n") + 1
+            self.offsets[path] = off + end
+            for line in data[:end].splitlines():
+                if b'"kind":"state"' in line:
+                    self.states.append(json.loads(line)["state"])
+
+
+def _start_fakeap(mav_port: int, log_path: Path) -> tuple[subprocess.Popen, dict]:
+    home = ",".join(str(x) for x in (*HOME, 0))
+    proc = subprocess.Popen([sys.executable, "-m", "apfd.sim.fakeap", "--out", f"127.0.0.1:{mav_port}",
+                             "--sysid", "1", "--home", home, "--ekf-delay-s", "1", "--control", "0"],
+                            stdout=subprocess.PIPE, stderr=open(log_path, "wb"), env=_env())
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        if not sel.select(15.0):
+            _stop(proc, signal.SIGKILL)
+            raise RuntimeError("fake autopilot gave no ready line in 15 s")
+    line = proc.stdout.readline()
+    if not line:
+        raise RuntimeError(f"fake autopilot exited ({proc.wait(5)}) before it was ready")
+    return proc, json.loads(line)
+
+
+def _window(pid: int, seconds: float, others: dict[str, int] | None = None) -> dict:
+    """Measure ``pid`` over ``seconds`` (and an empty-loop probe beside it)."""
+    probe = subprocess.Popen([sys.executable, "-m", "apfd.bench.traffic", "probe", "--duration-s", str(seconds)],
+                             stdout=subprocess.PIPE, env=_env())
+    others = others or {}
+    c0, w0, m0 = procstat.cpu_s(pid), time.monotonic(), procstat.machine_busy_s()[0]
+    o0 = {k: procstat.cpu_s(p) for k, p in others.items()}
+    time.sleep(seconds)
+    c1, w1, m1 = procstat.cpu_s(pid), time.monotonic(), procstat.machine_busy_s()[0]
+    o1 = {k: procstat.cpu_s(p) for k, p in others.items()}
+    mem = procstat.memory_kib(pid)
+    cpu = (c1 - c0) / (w1 - w0) if c0 is not None and c1 is not None else None
+    other_cpu = {f"{k}_cpu_core_share": (o1[k] - o0[k]) / (w1 - w0) for k in others
+                 if o0.get(k) is not None and o1.get(k) is not None}
+    return {"t0": w0, "t1": w1, "cpu_core_share": cpu, "rss_mib": mem.get("VmRSS", 0) / 1024,
+            "peak_rss_mib": mem.get("VmHWM", 0) / 1024, "threads": mem.get("Threads"),
+            "machine_busy_cores": (m1 - m0) / (w1 - w0), **other_cpu, "probe": _summary(probe, 15.0)}
+
+
+def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s: float = 20.0,
+        flood_rate: float = 20_000.0, counts: tuple[int, ...] = (0, 10, 100), preset: str = "safe",
+        progress: Callable[[str], None] = lambda s: None) -> dict:
+    """Fly one daemon through the phases; returns per-phase lateness, CPU and memory."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    key_file = out_dir / "swarm.key"
+    key_file.write_text(secrets.token_hex(32) + "\n")
+    key_file.chmod(0o600)
+    mav_port, beacon_port = free_udp_port(), free_udp_port()
+    log_dir = out_dir / "flightlogs"
+    for old in log_dir.glob("*.jsonl"):
+        old.unlink()
+    cfg = {
+        "vehicle": {"id": 1, "connection": f"udpin://127.0.0.1:{mav_port}", "connect_timeout_s": 30},
+        "mission": {"altitude_m": 10, "takeoff": True, "land_at_end": True,
+                    "waypoints": [{"north": LEG_NORTH_M, "east": 0}]},
+        "apf": {"preset": preset},
+        "beacon": {"port": beacon_port, "address": "127.255.255.255", "key_file": str(key_file), "key_id": 1,
+                   "epoch_file": str(out_dir / "epoch")},
+        "log": {"dir": str(log_dir), "format": "json", "level": "warning", "max_bytes": 2_000_000_000},
+        "safety": {"arm_timeout_s": 30},
+    }
+    cfg_path = out_dir / "apfd.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    ap, ready = _start_fakeap(mav_port, out_dir / "fakeap.log")
+    daemon = subprocess.Popen([sys.executable, "-m", "apfd", "--config", str(cfg_path)],
+                              stdout=open(out_dir / "apfd.log", "wb"), stderr=subprocess.STDOUT, env=_env())
+    traffic: list[tuple[str, subprocess.Popen]] = []
+    phases: list[dict] = []
+    flood_out: dict = {}
+    senders: dict[str, dict] = {}
+    try:
+        tail = _LogTail(log_dir)
+        deadline = time.monotonic() + 90.0
+        while "avoiding" not in tail.states:
+            if daemon.poll() is not None:
+                raise RuntimeError(f"daemon exited ({daemon.returncode}) before flying; see {out_dir}/apfd.log")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"daemon not flying after 90 s (states {tail.states}); see {out_dir}")
+            time.sleep(0.2)
+            tail.poll()
+        progress(f"  daemon flying (pid {daemon.pid}); phases of {window_s:g} s")
+        from apfd.sim.control import FakeApControl
+
+        ctl = FakeApControl(int(ready["control_port"]))
+        epoch = 0
+        for count in counts:
+            for name, p in traffic:
+                senders[name] = _sender_summary(p)
+            traffic = []
+            if count:
+                epoch += 1
+                north = float(ctl.truth().get("north_m", 0.0))
+                traffic.append((f"n{count}", _spawn_neighbors(beacon_port, key_file, count, epoch, north,
+                                                warmup_s + window_s + flood_s + 30.0, out_dir)))
+            time.sleep(warmup_s)
+            w = _window(daemon.pid, window_s, {"fakeap": ap.pid})
+            phases.append({"phase": f"n{count}" if count else "idle", "neighbors": count, **w})
+            progress(f"  {phases[-1]['phase']}: daemon {w['cpu_core_share']:.1%} of a core, {w['rss_mib']:.0f} MiB")
+        # The flood, on top of the last phase's neighbours.
+        flooder = subprocess.Popen([sys.executable, "-m", "apfd.bench.traffic", "flood", "--port", str(beacon_port),
+                                    "--rate", str(flood_rate), "--duration-s", str(flood_s)],
+                                   stdout=subprocess.PIPE, env=_env())
+        time.sleep(min(1.0, flood_s / 4))
+        w = _window(daemon.pid, max(0.5, flood_s - min(1.0, flood_s / 4) - 0.5), {"fakeap": ap.pid, "flood": flooder.pid})
+        flood_out = _summary(flooder, flood_s + 10)
+        phases.append({"phase": f"n{counts[-1]}+flood", "neighbors": counts[-1], **w})
+        progress(f"  flood: {flood_out.get('rate_per_s', 0):.0f} packets/s sent; "
+                 f"daemon {w['cpu_core_share']:.1%} of a core")
+        ctl.close()
+    finally:
+        for name, p in traffic:
+            senders[name] = _sender_summary(p)
+        exit_code = _stop(daemon, timeout_s=20.0)
+        _stop(ap)
+    records = [r for f in sorted(log_dir.glob("*.jsonl")) for r in flightlog.read(f)]
+    ticks = [r for r in records if r.get("kind") == "tick"]
+    stop = next((r for r in reversed(records) if r.get("kind") == "stop"), {})
+    for ph in phases:
+        inside = [t for t in ticks if ph["t0"] <= t["t_s"] < ph["t1"]]
+        ph["lateness"] = procstat.lateness_stats([t["lateness_s"] for t in inside], TICK_PERIOD_S)
+        ph["ticks_expected"] = round((ph["t1"] - ph["t0"]) / TICK_PERIOD_S)
+        ph["neighbors_seen"] = max((len(t["neighbors"]) for t in inside), default=0)
+        ph["states"] = sorted({t["state"] for t in inside})
+    counters = stop.get("counters", {})
+    # Only the flood sends bad tags (the counter's name has changed before: match the suffix).
+    flood_rx = sum(v for k, v in counters.items() if k.startswith("rx_") and k.endswith("bad_tag"))
+    flood_sent = flood_out.get("sent", 0)
+    return {
+        "preset": preset, "window_s": window_s, "flood_s": flood_s, "flood_rate_target": flood_rate,
+        "phases": phases, "flood": {**flood_out, "received_by_daemon": flood_rx,
+                                    "dropped_by_kernel": max(0, flood_sent - flood_rx)},
+        "senders": senders, "daemon_exit_code": exit_code, "daemon_counters": counters,
+        "stop_lateness": stop.get("lateness"),
+    }
+
+
+def _spawn_neighbors(port: int, key_file: Path, count: int, epoch: int, north: float, duration_s: float,
+                     out_dir: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "apfd.bench.traffic", "neighbors", "--port", str(port), "--key-file", str(key_file),
+         "--home", ",".join(str(x) for x in HOME), "--epoch", str(epoch), "--centre-north", f"{north:.1f}",
+         "--duration-s", str(duration_s), "--count", str(count)],
+        stdout=subprocess.PIPE, stderr=open(out_dir / f"sender-{count}.log", "wb"), env=_env())
+
+
+def _summary(proc: subprocess.Popen, timeout_s: float) -> dict:
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    try:
+        return json.loads(out.decode().strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        return {}
+
+
+def _sender_summary(proc: subprocess.Popen) -> dict:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    return _summary(proc, 10.0)

@@ -1,0 +1,74 @@
+"""CPU time and memory of processes from /proc (Linux), and lateness statistics."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of ``pid`` (all its threads), or None if it is gone."""
+    try:
+        raw = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    # The command name (field 2) may hold spaces; fields after its closing paren are fixed.
+    fields = raw[raw.rindex(")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime, stime (fields 14, 15)
+
+
+def memory_kib(pid: int) -> dict[str, int]:
+    """VmRSS and VmHWM (peak resident) in KiB, and the thread count."""
+    out: dict[str, int] = {}
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key in ("VmRSS", "VmHWM"):
+                out[key] = int(value.split()[0])
+            elif key == "Threads":
+                out[key] = int(value)
+    except OSError:
+        pass
+    return out
+
+
+def pids_matching(text: str) -> list[int]:
+    """Processes whose command line contains ``text`` (e.g. a run directory)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmd:
+            found.append(int(entry.name))
+    return found
+
+
+def machine_busy_s() -> tuple[float, float]:
+    """(busy, total) CPU seconds of the whole machine since boot, from /proc/stat."""
+    parts = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    vals = [int(x) / CLK_TCK for x in parts]
+    idle = vals[3] + (vals[4] if len(vals) > 4 else 0.0)  # idle + iowait
+    return sum(vals) - idle, sum(vals)
+
+
+def quantile(sorted_values: list[float], q: float) -> float:
+    """Nearest-rank quantile of an already sorted list (as the daemon's stop summary)."""
+    return sorted_values[min(len(sorted_values) - 1, int(q * len(sorted_values)))]
+
+
+def lateness_stats(values: list[float], period_s: float) -> dict[str, float | int]:
+    """p50, p99 and max of tick lateness, in seconds and as a share of the period."""
+    if not values:
+        return {"ticks": 0}
+    s = sorted(values)
+    out: dict[str, float | int] = {"ticks": len(s)}
+    for name, v in (("p50", quantile(s, 0.5)), ("p99", quantile(s, 0.99)), ("max", s[-1])):
+        out[f"{name}_s"] = v
+        out[f"{name}_share"] = v / period_s
+    return out

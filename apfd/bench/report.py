@@ -1,0 +1,392 @@
+"""The machine, the targets, the printed table and the generated docs/performance.md."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from apfd.bench import airtime
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def machine() -> dict[str, Any]:
+    """What the numbers were measured on."""
+    model = "unknown"
+    mhz = None
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and model == "unknown":
+                model = value.strip()
+            elif key.strip() == "cpu MHz" and mhz is None:
+                mhz = float(value)
+    except OSError:
+        pass
+    mem_mib = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                mem_mib = int(line.split()[1]) // 1024
+    except OSError:
+        pass
+    try:
+        mavsdk = metadata.version("mavsdk")
+    except metadata.PackageNotFoundError:
+        mavsdk = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
+                                text=True, timeout=5).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    return {
+        "cpu_model": model, "cpu_mhz": mhz, "cores": os.cpu_count(), "memory_mib": mem_mib,
+        "python": platform.python_version(), "implementation": platform.python_implementation(),
+        "kernel": platform.release(), "mavsdk": mavsdk, "commit": commit,
+        "date_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "load_average_start": os.getloadavg(),
+    }
+
+
+# --- targets ---------------------------------------------------------------------------------
+
+def _row(rows: list[dict], **match: Any) -> dict | None:
+    return next((r for r in rows if all(r.get(k) == v for k, v in match.items())), None)
+
+
+def targets(parts: dict[str, Any]) -> list[dict]:
+    """Each target of issue 8 with the measured value and met / missed (None: not measured)."""
+    out = []
+
+    def add(name: str, target: str, value: str | None, met: bool | None) -> None:
+        out.append({"target": name, "wanted": target, "measured": value, "met": met})
+
+    c = parts.get("controller")
+    if c:
+        for preset in ("paper", "safe"):
+            r = _row(c["rows"], preset=preset, neighbors=100)
+            if r:
+                add(f"(1) controller, 100 neighbours, {preset}", "< 1 ms per tick",
+                    f"{r['median_us']:.0f} us ({r['tick_share']:.2%} of the tick)", r["median_us"] < 1000)
+    b = parts.get("beacons")
+    if b:
+        for op in ("encode+sign (HMAC-SHA256)", "decode+verify (HMAC-SHA256)"):
+            r = _row(b["rows"], op=op)
+            if r:
+                add(f"(2) {op}", ">= 50 000 /s on one core", f"{r['per_s']:,.0f} /s", r["per_s"] >= 50_000)
+    d = parts.get("daemon")
+    if d:
+        for ph in d["phases"]:
+            if ph["neighbors"] >= 100 or "flood" in ph["phase"]:
+                lat = ph["lateness"]
+                add(f"(3) tick lateness p99, {ph['phase']}", "< 5 % of the period",
+                    f"{lat.get('p99_share', float('nan')):.1%}" if lat.get("ticks") else None,
+                    lat.get("p99_share", 1.0) < 0.05 if lat.get("ticks") else None)
+        ph = next((p for p in d["phases"] if p["phase"] == "n10"), None)
+        if ph:
+            add("(4) daemon CPU, 10 neighbours", "< 3 % of one core", f"{ph['cpu_core_share']:.1%}",
+                ph["cpu_core_share"] < 0.03)
+            add("(4) daemon memory, 10 neighbours", "< 60 MB resident", f"{ph['rss_mib'] * 1.048576:.0f} MB",
+                ph["rss_mib"] * 1.048576 < 60)
+    f = parts.get("fast")
+    if f:
+        r = max(f["rows"], key=lambda x: x["vehicles"])
+        add(f"(5) fast engine, {r['vehicles']} vehicles", ">= 10x real time (at 256)",
+            f"{r['real_time_factor']:.1f}x", r["real_time_factor"] >= 10 if r["vehicles"] >= 256 else None)
+    s = parts.get("stack")
+    if s:
+        add("(6) stack engine, largest real-time swarm", ">= 32 vehicles", f"{s['largest_passing']} vehicles",
+            s["largest_passing"] >= 32)
+    a = parts.get("airtime")
+    if a:
+        add("(7) vehicles per 6 Mb/s channel at 5 Hz", "(computed)", ", ".join(
+            f"{v} at {k}" for k, v in a["vehicles"].items()), None)
+    return out
+
+
+# --- the printed table -----------------------------------------------------------------------
+
+def _pct(x: float | None, nd: int = 1) -> str:
+    return "-" if x is None else f"{x * 100:.{nd}f} %"
+
+
+def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
+    """(title, header, rows) for every part that ran: the same content for text and markdown."""
+    out = []
+    c = parts.get("controller")
+    if c:
+        out.append(("1. Controller cost per tick (tick.step, 100 ms tick)",
+                    ["preset", "neighbours", "gated in", "median us", "best us", "share of tick"],
+                    [[r["preset"], str(r["neighbors"]), str(r["gated_in"]), f"{r['median_us']:.1f}",
+                      f"{r['best_us']:.1f}", _pct(r["tick_share"], 3)] for r in c["rows"]]))
+        tw = c.get("tick_work")
+        if tw:
+            out.append(("1b. The daemon's whole tick work besides MAVSDK (safe preset)",
+                        ["neighbours", "median us", "share of tick", "table", "WGS84->NED", "tick.step",
+                         "log record", "record bytes"],
+                        [[str(r["neighbors"]), f"{r['median_us']:.0f}", _pct(r["tick_share"], 2),
+                          *(_pct(r["parts_share"][k], 0) for k in ("table", "to_ned", "step", "record")),
+                          str(r["record_bytes"])] for r in tw["rows"]]))
+    b = parts.get("beacons")
+    if b:
+        out.append(("2. Beacon codec and receive path (one core)",
+                    ["operation", "median us", "best us", "per second"],
+                    [[r["op"], f"{r['median_us']:.2f}", f"{r['best_us']:.2f}", f"{r['per_s']:,.0f}"]
+                     for r in b["rows"]]))
+    d = parts.get("daemon")
+    if d:
+        rows = []
+        for ph in d["phases"]:
+            lat = ph["lateness"]
+            rows.append([ph["phase"], str(ph["neighbors_seen"]), f"{lat.get('ticks', 0)}/{ph['ticks_expected']}",
+                         _pct(lat.get("p50_share")), _pct(lat.get("p99_share")), _pct(lat.get("max_share")),
+                         _pct(ph["cpu_core_share"]), f"{ph['rss_mib']:.1f}",
+                         _pct(ph.get("probe", {}).get("p99_share")), f"{ph.get('machine_busy_cores', 0):.2f}"])
+        out.append(("3-4. Daemon under load (lateness as share of the 100 ms period)",
+                    ["phase", "neighbours seen", "ticks", "p50", "p99", "max", "CPU (one core)", "RSS MiB",
+                     "probe p99", "machine busy (cores)"], rows))
+        fl = d.get("flood", {})
+        if fl:
+            out.append(("3b. The flood", ["target /s", "achieved /s", "sent", "read by daemon", "dropped by kernel"],
+                        [[f"{d['flood_rate_target']:,.0f}", f"{fl.get('rate_per_s', 0):,.0f}", f"{fl.get('sent', 0):,}",
+                          f"{fl.get('received_by_daemon', 0):,}", f"{fl.get('dropped_by_kernel', 0):,}"]]))
+    f = parts.get("fast")
+    if f:
+        out.append(("5. Fast engine, circle swap (avoidance on, preset safe)",
+                    ["vehicles", "radius m", "simulated s", "wall s", "sim s / wall s", "neighbours / tick",
+                     "wall us / tick", "min sep m", "note"],
+                    [[str(r["vehicles"]), f"{r['radius_m']:.0f}", f"{r['sim_time_s']:.0f}", f"{r['wall_time_s']:.1f}",
+                      f"{r['real_time_factor']:.1f}x", f"{r['neighbors_per_tick']:.1f}", f"{r['wall_us_per_tick']:.0f}",
+                      "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.1f}",
+                      f"limited to {r['time_limit_s']:g} s" if r["time_limit_s"] else
+                      ("timed out" if r["timed_out"] else "complete")] for r in f["rows"]]))
+    s = parts.get("stack")
+    if s:
+        out.append((f"6. Stack engine ({s['scenario']})",
+                    ["vehicles", "result", "p99", "worst daemon p99", "min sep m", "fast-engine min sep m",
+                     "CPU (cores)", "machine busy", "late starts", "why"],
+                    [[str(r["vehicles"]), "pass" if r["passed"] else "FAIL", _pct(r["lateness"].get("p99_share")),
+                      _pct(r["worst_daemon_p99_share"]),
+                      "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.1f}",
+                      "-" if r["fast_engine_min_separation_m"] is None else f"{r['fast_engine_min_separation_m']:.1f}",
+                      f"{r['cpu'].get('cpu_cores', float('nan')):.2f}",
+                      f"{r['cpu'].get('machine_busy_cores', float('nan')):.2f}", str(len(r["late_starters"])),
+                      "; ".join(r["reasons"]) or "-"] for r in s["trials"]]))
+    a = parts.get("airtime")
+    if a:
+        out.append(("7. The beacon on the air (802.11a, 6 Mb/s broadcast)",
+                    ["MPDU B", "frame us", "channel us / beacon", "share per vehicle at 5 Hz", "vehicles"],
+                    [[str(a["mpdu_b"]), f"{a['ppdu_us']:g}", f"{a['channel_time_per_frame_us']:g}",
+                      _pct(a["per_vehicle_channel_share"], 3),
+                      ", ".join(f"{v} at {k}" for k, v in a["vehicles"].items())]]))
+    return out
+
+
+def text(result: dict) -> str:
+    lines = []
+    for title, header, rows in tables(result["parts"]):
+        widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+        lines += ["", title, "  ".join(h.rjust(w) for h, w in zip(header, widths))]
+        lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    t = result.get("targets", [])
+    if t:
+        lines += ["", "Targets"]
+        for x in t:
+            verdict = {True: "met", False: "MISSED", None: "-"}[x["met"]]
+            lines.append(f"  {verdict:>6}  {x['target']}: {x['measured']} (wanted {x['wanted']})")
+    return "\n".join(lines)
+
+
+# --- docs/performance.md ---------------------------------------------------------------------
+
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|",
+            *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def markdown(result: dict) -> str:
+    m = result["machine"]
+    parts = result["parts"]
+    la = m.get("load_average_start")
+    lines = [
+        "# Performance",
+        "",
+        "<!-- GENERATED by tools/bench (make bench) from one run: do not edit by hand; re-run it. -->",
+        "",
+        f"**Generated by `tools/bench`{' --quick' if result.get('quick') else ''}** on {m['date_utc']}, "
+        f"commit `{m.get('commit') or '?'}`, in {result.get('wall_s', 0) / 60:.1f} min.",
+        f"Machine: {m['cpu_model']}, {m['cores']} cores"
+        + (f" at {m['cpu_mhz']:.0f} MHz" if m.get("cpu_mhz") else "")
+        + (f", {m['memory_mib'] / 1024:.1f} GiB" if m.get("memory_mib") else "")
+        + f"; Linux {m['kernel']}; {m['implementation']} {m['python']}; mavsdk {m.get('mavsdk') or '?'}."
+        + (f" Load average at the start: {la[0]:.2f}, {la[1]:.2f}, {la[2]:.2f}"
+           f" (other work on the machine shows up in the lateness figures; the 'probe' and"
+           f" 'machine busy' columns measure it)." if la else ""),
+        "",
+        "Ratios throughout: share of the 100 ms tick period, share of one core, simulated seconds",
+        "per wall second. Micro-benchmarks give the median of several timed batches and the best",
+        "batch (the cost with nothing else competing for the core).",
+    ]
+    t = result.get("targets", [])
+    if t:
+        lines += ["", "## Targets (issue 8)", ""]
+        lines += _md_table(["target", "wanted", "measured", "verdict"],
+                           [[x["target"], x["wanted"], x["measured"] or "-",
+                             {True: "met", False: "**missed**", None: "-"}[x["met"]]] for x in t])
+    for title, header, rows in tables(parts):
+        lines += ["", f"## {title}", ""]
+        lines += _md_table(header, rows)
+        lines += ["", *NOTES.get(title.split(".")[0], [])]
+        if title.startswith("7.") and parts.get("airtime"):
+            lines += [f"- {s}" for s in airtime.explain(parts["airtime"])]
+            lines += [""] + AIRTIME_NOTES
+    bounds = result.get("bounds")
+    if bounds:
+        lines += ["", "## What bounds the missed targets", ""] + [f"- {b}" for b in bounds]
+    lines += ["", "## How to reproduce", "",
+              "`make bench` (about 25 minutes; `tools/bench --quick` in a minute or two; `--only NAME` runs",
+              "one part: controller, beacons, daemon, fast, stack, airtime). The JSON with every figure",
+              "is written to `out/bench/bench.json`. Run it on a quiet machine: the lateness figures",
+              "measure the scheduler as much as the daemon.", ""]
+    return "\n".join(lines)
+
+
+NOTES: dict[str, list[str]] = {
+    "1": ["Neighbours are uniform in a 500 m disc around the vehicle, flying 0-10 m/s in random",
+          "directions, 0-0.2 s old; the controller memory is carried from tick to tick. 'Gated in'",
+          "counts the neighbours that repel (eq. 2); the rest cost a distance and a gate test."],
+    "1b": ["What the daemon's control task does every tick apart from MAVSDK calls: expire and",
+           "snapshot the neighbour table, convert every neighbour from WGS84 to the local NED frame,",
+           "run tick.step, and build and serialise the flight-log record (every input and output,",
+           "json.dumps). The record dominates: it is written for every tick, with every neighbour",
+           "twice (input and diagnostics)."],
+    "2": ["Encode includes the range checks and HMAC-SHA256 (keyed state precomputed, copied per",
+          "packet); decode verifies the tag before reading values. The receive path is",
+          "BeaconReceiver.handle: decode, verify, replay check, neighbour table. 'Spoofed' packets",
+          "have the right shape and key id and a random tag, the costliest packet to reject."],
+    "3-4": ["One real daemon (preset safe) flying a 20 km leg against the fake autopilot, beacons",
+            "authenticated. Neighbours are a separate process sending 5 Hz beacons per simulated",
+            "vehicle (a loose swarm 50-600 m around a centre flying north with the daemon) to",
+            "127.255.255.255. Lateness comes from the daemon's own flight log (tick records); CPU is",
+            "utime+stime of the daemon process (all its threads, MAVSDK's included) over the window",
+            "from /proc; RSS is VmRSS at the end of the window. The flood phase adds spoofed packets",
+            "(see 3b) on top of the 100 neighbours. 'probe p99' is the lateness of an empty asyncio",
+            "loop at 10 Hz run alongside, in its own process: the scheduler's share of the lateness."],
+    "3b": ["Sent from one process with sendto in 1 ms batches; 'read by daemon' is the daemon's",
+           "bad-tag drop counter (only the flood sends bad tags); the difference was dropped by the",
+           "kernel (socket buffer full) before the daemon could read it."],
+    "5": ["`configs/scenarios/suite/circle.yaml --set circle.n=N`: N vehicles on a circle (radius",
+          "grows so that neighbours start 40 m apart) swapping to the opposite point, all meeting at",
+          "the centre. The fast engine runs the daemon's very tick, the fake autopilot's model at",
+          "50 Hz and a neighbour table per vehicle, on one core. A time limit keeps the largest run",
+          "bounded; it still covers the crowded middle, the costliest part."],
+    "6": ["A size passes when every daemon exits 0 having landed with its mission done, no pair",
+          "comes closer than 15 m (true positions from the fake autopilots), and the pooled tick",
+          "lateness p99 of all daemons while flying is under 10 % of the period. Every daemon hears",
+          "every beacon (loopback has no range) and passes all N-1 neighbours to its controller.",
+          "'CPU' is the summed CPU of the run's processes (autopilots and daemons) mid-flight, in",
+          "cores; 'machine busy' is the whole machine (other work included). Sizes double, then",
+          "bisect, within a wall-time budget. The fast-engine column is the same scenario on the",
+          "fast engine: a loss of separation there too would be the controller's, not the machine's."],
+}
+
+AIRTIME_NOTES = [
+    "Assumptions: one 20 MHz 802.11a (or 802.11p-like OFDM) channel at the 6 Mb/s base rate, every",
+    "vehicle in range of every other (no spatial reuse, no hidden terminals), nothing else on the",
+    "channel, the mean backoff counted in full per frame (several stations counting down together",
+    "share idle slots, so this is slightly pessimistic). 100 % is the theoretical ceiling; broadcast",
+    "frames are neither acknowledged nor retried, and their collision rate grows with the load, so",
+    "50 % is a more sensible planning figure. A higher basic rate (12 Mb/s: 22 symbols, 108 us frame)",
+    "nearly doubles the count at a cost in range.",
+]
+
+
+# --- what bounds a missed target (from the figures of the same run) -------------------------
+
+def bounds(parts: dict[str, Any]) -> list[str]:
+    """Plain sentences, one per missed (or nearly missed) target, computed from the run."""
+    out: list[str] = []
+    c = parts.get("controller")
+    if c:
+        for preset in ("paper", "safe"):
+            rows = sorted((r for r in c["rows"] if r["preset"] == preset), key=lambda r: r["neighbors"])
+            if len(rows) >= 2 and rows[-1]["neighbors"] > rows[0]["neighbors"]:
+                per = (rows[-1]["median_us"] - rows[0]["median_us"]) / (rows[-1]["neighbors"] - rows[0]["neighbors"])
+                r100 = _row(rows, neighbors=100)
+                if r100 and r100["median_us"] >= 1000:
+                    out.append(f"(1) {preset}: {per:.1f} us per neighbour in CPython; 100 neighbours cost "
+                               f"{r100['median_us']:.0f} us.")
+    d = parts.get("daemon")
+    if d:
+        for ph in d["phases"]:
+            lat, probe = ph["lateness"], ph.get("probe", {})
+            if lat.get("ticks") and lat["p99_share"] >= 0.05:
+                msg = (f"(3) {ph['phase']}: daemon tick lateness p99 {lat['p99_share']:.1%} of the period; an empty "
+                       f"asyncio loop in its own process beside it saw p99 {probe.get('p99_share', float('nan')):.1%} "
+                       f"(max {probe.get('max_share', float('nan')):.0%}) while the machine was "
+                       f"{ph.get('machine_busy_cores', float('nan')):.2f} of {os.cpu_count()} cores busy")
+                if probe.get("p99_share") is not None and probe["p99_share"] >= 0.5 * lat["p99_share"]:
+                    msg += ": the late ticks are the scheduler's (other processes, the VM), not the daemon's work"
+                else:
+                    msg += f"; the daemon itself used {ph['cpu_core_share']:.1%} of a core"
+                out.append(msg + ".")
+        idle = next((p for p in d["phases"] if p["phase"] == "idle"), None)
+        n10 = next((p for p in d["phases"] if p["phase"] == "n10"), None)
+        if idle and n10 and n10["cpu_core_share"] >= 0.03:
+            tw = (c or {}).get("tick_work", {}).get("rows", [])
+            t10 = _row(tw, neighbors=10)
+            msg = (f"(4) CPU at 10 neighbours {n10['cpu_core_share']:.1%} of a core, of which "
+                   f"{idle['cpu_core_share']:.1%} with no neighbours at all (MAVSDK's telemetry and setpoints, "
+                   f"the 10 Hz loop, 5 Hz beacons, the flight log)")
+            if t10:
+                msg += (f"; the per-tick work at 10 neighbours is {t10['median_us']:.0f} us "
+                        f"({t10['tick_share']:.2%} of a core at 10 Hz), {t10['parts_share']['record']:.0%} of it the "
+                        f"flight-log record")
+            out.append(msg + ".")
+    f = parts.get("fast")
+    if f and f["rows"]:
+        r = max(f["rows"], key=lambda x: x["vehicles"])
+        if r["vehicles"] >= 256 and r["real_time_factor"] < 10:
+            ms = f.get("model_step", {}).get("median_us")
+            n = r["vehicles"]
+            msg = (f"(5) {n} vehicles: {r['real_time_factor']:.1f}x. Per simulated second the engine runs {10 * n} "
+                   f"control ticks with {r['neighbors_per_tick']:.0f} neighbours each on average (the circle "
+                   f"converges: everyone is within everyone's reach near the centre) at "
+                   f"{r['wall_us_per_tick']:.0f} us of wall time per tick, all costs included")
+            cr = sorted((x for x in (c or {}).get("rows", []) if x["preset"] == "safe"), key=lambda x: x["neighbors"])
+            if len(cr) >= 2:
+                per = (cr[-1]["median_us"] - cr[0]["median_us"]) / (cr[-1]["neighbors"] - cr[0]["neighbors"])
+                ctl = 10 * n * (cr[0]["median_us"] + per * r["neighbors_per_tick"]) * 1e-6
+                msg += (f"; the controller alone needs about {ctl:.2f} s per simulated second "
+                        f"({10 * n} x ({cr[0]['median_us']:.0f} + {per:.1f} x {r['neighbors_per_tick']:.0f}) us), "
+                        f"a ceiling of {1 / ctl:.1f}x")
+            if ms:
+                phys = 50 * n * ms * 1e-6
+                msg += (f"; the 50 Hz vehicle model {50 * n} x {ms:.1f} us = {phys:.3f} s (ceiling {1 / phys:.0f}x). "
+                        f"One CPython core cannot reach 10x here; see the proposals in the report")
+            out.append(msg + ".")
+    s = parts.get("stack")
+    if s and s["trials"]:
+        best = s["largest_passing"]
+        fails = [t for t in s["trials"] if not t["passed"]]
+        passes = [t for t in s["trials"] if t["passed"]]
+        if best < 32:
+            msg = f"(6) largest real-time swarm {best} vehicles"
+            ref = max(passes, key=lambda t: t["vehicles"]) if passes else (min(fails, key=lambda t: t["vehicles"]))
+            cpu = ref["cpu"].get("cpu_cores")
+            if cpu:
+                per = cpu / ref["vehicles"]
+                msg += (f"; at {ref['vehicles']} vehicles the run's processes used {cpu:.2f} cores, "
+                        f"{per:.1%} of a core per vehicle (daemon + fake autopilot), so {os.cpu_count()} cores "
+                        f"hold at most about {os.cpu_count() / per:.0f} such vehicles, fewer as each daemon's "
+                        f"work grows with the number of neighbours it hears")
+            if fails:
+                first = min(fails, key=lambda t: t["vehicles"])
+                msg += f"; {first['vehicles']} failed: {'; '.join(first['reasons'])}"
+            out.append(msg + ".")
+    return out
