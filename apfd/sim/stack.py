@@ -206,7 +206,9 @@ async def _run_group(plan: StackPlan, specs: list[VehicleSpec], run_dir: Path, s
         loop = asyncio.get_running_loop()
         relay = BeaconRelay(beacon_port, plan.beacon_loss, plan.beacon_delay_s, plan.beacon_duplicate,
                             plan.beacon_reorder, seed)
-        await loop.create_datagram_endpoint(lambda: relay, local_addr=("127.0.0.1", send_port))
+        # Bound to the broadcast address: a socket bound to 127.0.0.1 never sees the
+        # daemons' beacons, which go to 127.255.255.255:send_port.
+        await loop.create_datagram_endpoint(lambda: relay, local_addr=(LOOPBACK_BROADCAST, send_port))
     procs: list[subprocess.Popen] = []
     paths: dict[int, dict[str, Path]] = {}
     for i, spec in enumerate(specs):
