@@ -182,27 +182,6 @@ def vertical_speed(own: OwnState, target: Target, params: ApfParams) -> float:
     return max(-params.climb_max_m_s, min(params.descent_max_m_s, vd))
 
 
-def _predicted(n: NeighborState, params: ApfParams) -> tuple[float, float]:
-    if not params.predict:
-        return n.north_m, n.east_m
-    lead_s = max(0.0, min(n.age_s, params.max_predict_s))
-    return n.north_m + n.vel_n_m_s * lead_s, n.east_m + n.vel_e_m_s * lead_s
-
-
-def _reaction_speed(own: OwnState, n: NeighborState, rel: tuple[float, float], d: float,
-                    params: ApfParams) -> float:
-    """The speed r of eq. 2: the neighbour's own speed, or (safe) the fastest that matters."""
-    r = math.hypot(n.vel_n_m_s, n.vel_e_m_s)
-    if not params.closing_gate:
-        return r
-    own_speed = math.hypot(own.vel_n_m_s, own.vel_e_m_s)
-    closing = 0.0
-    if d > COINCIDENT_M:
-        # Rate at which the gap shrinks (positive when closing); rel points neighbour -> us.
-        closing = ((n.vel_n_m_s - own.vel_n_m_s) * rel[0] + (n.vel_e_m_s - own.vel_e_m_s) * rel[1]) / d
-    return max(r, closing, own_speed)
-
-
 def _side(memory_sides: dict[int, tuple[int, float]], sender_id: int, want: int, now_s: float,
           hold_s: float) -> int:
     """Hysteresis: keep a side once chosen, for at least ``hold_s``."""
@@ -250,43 +229,65 @@ def compute(
     terms: list[NeighborTerm] = []
     rep_n = rep_e = 0.0
     caution = False
+    # The loop runs for every neighbour of every tick (256 in the benchmarks), so the
+    # parameters are read into locals once and the per-neighbour arithmetic is inline.
+    on, oe, od = own.north_m, own.east_m, own.down_m
+    ovn, ove = own.vel_n_m_s, own.vel_e_m_s
+    vertical_m = params.vertical_margin_m
+    predict, max_predict = params.predict, params.max_predict_s
+    gps_margin, adsb_margin = params.gps_margin_m, params.gps_margin_m + params.adsb_margin_m
+    ttr_beacon = params.time_to_react
+    ttr_adsb = params.adsb_time_to_react if params.adsb_time_to_react > 0 else params.time_to_react
+    closing_gate = params.closing_gate
+    own_speed = math.hypot(ovn, ove)
+    caution_r, stale_after = params.stale_caution_radius_m, params.stale_after_s
+    min_radius, hold_s, alpha = params.min_radius_m, params.gate_hold_s, params.alpha
+    tie_break = params.tie_break
+    hypot = math.hypot
     for n in neighbors:
-        if params.vertical_margin_m > 0.0 and abs(n.down_m - own.down_m) > params.vertical_margin_m:
-            terms.append(NeighborTerm(n.sender_id, math.nan, False, (0.0, 0.0), "vertical"))
+        sid = n.sender_id
+        if vertical_m > 0.0 and abs(n.down_m - od) > vertical_m:
+            terms.append(NeighborTerm(sid, math.nan, False, (0.0, 0.0), "vertical"))
             continue
-        pn, pe = _predicted(n, params)
-        rel = (own.north_m - pn, own.east_m - pe)  # neighbour -> us
-        d_true = math.hypot(*rel)
-        margin = params.gps_margin_m + (params.adsb_margin_m if n.kind == "adsb" else 0.0)
-        d = max(d_true - margin, COINCIDENT_M)  # distance with uncertainty taken off
-        ttr = params.adsb_time_to_react if (n.kind == "adsb" and params.adsb_time_to_react > 0) \
-            else params.time_to_react
-        r = _reaction_speed(own, n, rel, d_true, params)
-        if params.stale_caution_radius_m > 0.0 and n.age_s > params.stale_after_s \
-                and d < params.stale_caution_radius_m:
+        nvn, nve = n.vel_n_m_s, n.vel_e_m_s
+        if predict:
+            lead_s = max(0.0, min(n.age_s, max_predict))
+            rel = (on - (n.north_m + nvn * lead_s), oe - (n.east_m + nve * lead_s))  # neighbour -> us
+        else:
+            rel = (on - n.north_m, oe - n.east_m)
+        d_true = hypot(rel[0], rel[1])
+        adsb = n.kind == "adsb"
+        d = d_true - (adsb_margin if adsb else gps_margin)  # distance with uncertainty taken off
+        if d < COINCIDENT_M:
+            d = COINCIDENT_M
+        r = hypot(nvn, nve)  # eq. 2's r: the neighbour's speed...
+        if closing_gate:  # ...or (safe) the fastest of it, the closing speed and ours
+            closing = ((nvn - ovn) * rel[0] + (nve - ove) * rel[1]) / d_true if d_true > COINCIDENT_M else 0.0
+            r = max(r, closing, own_speed)
+        if caution_r > 0.0 and n.age_s > stale_after and d < caution_r:
             caution = True
-        if d < params.min_radius_m:
+        if d < min_radius:
             reason = "min_radius"
-        elif gated_in(d, r, ttr):
+        elif d < (ttr_adsb if adsb else ttr_beacon) * r:  # eq. 2, as gated_in()
             reason = "time_to_react"
-        elif params.gate_hold_s > 0.0 and now_s - gated_at.get(n.sender_id, -math.inf) < params.gate_hold_s:
+        elif hold_s > 0.0 and now_s - gated_at.get(sid, -math.inf) < hold_s:
             reason = "gate_hold"
         else:
-            terms.append(NeighborTerm(n.sender_id, d_true, False, (0.0, 0.0), "far"))
+            terms.append(NeighborTerm(sid, d_true, False, (0.0, 0.0), "far"))
             continue
-        magnitude = repulsion_speed(d, v_max, params.alpha)
+        magnitude = repulsion_speed(d, v_max, alpha)
         if d_true > COINCIDENT_M:
             direction = (rel[0] / d_true, rel[1] / d_true)
         else:
             direction = _coincident_direction(to_target, own_id)
-        if params.tie_break:
+        if tie_break:
             direction = _tie_break(direction, to_target, n, own, rel, sides, now_s, params)
         if reason != "gate_hold":
-            gated_at[n.sender_id] = now_s
+            gated_at[sid] = now_s
         rep = (direction[0] * magnitude, direction[1] * magnitude)
         rep_n += rep[0]
         rep_e += rep[1]
-        terms.append(NeighborTerm(n.sender_id, d_true, True, rep, reason))
+        terms.append(NeighborTerm(sid, d_true, True, rep, reason))
 
     repulsion, repulsion_clipped = limit((rep_n, rep_e), v_max)
     total, command_clipped = limit((attraction[0] + repulsion[0], attraction[1] + repulsion[1]), v_max)
