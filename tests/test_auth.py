@@ -151,3 +151,44 @@ def test_rotation_replays_freshness_and_counters_through_a_running_daemon(tmp_pa
     assert c["table_expired"] >= 2
     seen = set().union(*(neighbour_ids(t) for t in ticks(recs)))
     assert seen == {50, 51}  # nothing forged, unauthenticated, replayed or stale ever reached the controller
+
+
+# --- the neighbour table's memory of forgotten senders (unit) --------------------------------
+
+def _b(sender: int, epoch: int, seq: int) -> Beacon:
+    return Beacon(sender, epoch, seq, 0, LAT, LON, ALT, (0.0, 0.0, 0.0))
+
+
+def test_replay_marks_survive_expiry_and_eviction_and_a_restart_still_gets_in():
+    from apfd.neighbors import NeighborTable, Verdict
+
+    t = NeighborTable(1, timeout_s=3.0, max_senders=2, remember_s=100.0)
+    assert t.offer(_b(5, 4, 10), 0.0) is Verdict.ACCEPTED
+    assert t.expire(10.0) == [5] and t.remembered() == 1
+    assert t.offer(_b(5, 4, 10), 11.0) is Verdict.STALE_SEQ  # replayed after it was forgotten
+    assert t.offer(_b(5, 3, 99), 11.0) is Verdict.OLD_EPOCH
+    assert 5 not in t
+    assert t.offer(_b(5, 4, 11), 12.0) is Verdict.ACCEPTED  # the sender itself, later
+    assert t.remembered() == 0
+    # Evicted (table full, entry past the timeout) is remembered too.
+    t.offer(_b(6, 1, 1), 12.5)
+    assert t.offer(_b(7, 1, 1), 16.0) is Verdict.ACCEPTED  # evicts 5 (heard at 12.0)
+    assert t.offer(_b(5, 4, 11), 16.1) is Verdict.STALE_SEQ
+    assert t.offer(_b(5, 5, 1), 20.0) is Verdict.ACCEPTED  # restarted (new epoch): welcome
+
+
+def test_replay_marks_are_bounded_in_number_and_time():
+    from apfd.neighbors import NeighborTable, Verdict
+
+    t = NeighborTable(1, timeout_s=1.0, max_senders=4096, remember_s=50.0, max_remembered=100)
+    for sid in range(2, 1002):  # a thousand senders come and go
+        t.offer(_b(sid, 1, 5), 0.0)
+    t.expire(2.0)
+    assert t.remembered() == 100  # the newest hundred marks, no more
+    assert t.offer(_b(1001, 1, 5), 3.0) is Verdict.STALE_SEQ
+    assert t.offer(_b(2, 1, 5), 3.0) is Verdict.ACCEPTED  # its mark was dropped first
+    assert t.offer(_b(1000, 1, 5), 60.0) is Verdict.ACCEPTED  # older than remember_s: forgotten
+    off = NeighborTable(1, timeout_s=1.0)  # remember_s=0: the old behaviour
+    off.offer(_b(5, 1, 5), 0.0)
+    off.expire(2.0)
+    assert off.offer(_b(5, 1, 5), 3.0) is Verdict.ACCEPTED and off.remembered() == 0

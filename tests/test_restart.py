@@ -90,6 +90,22 @@ def test_sigkill_mid_flight_then_restart_resumes_the_mission_when_configured(tmp
     assert truth["north_m"] > north_at_kill and truth["armed"] and not truth["landed"]
 
 
+def test_restart_finding_the_pilot_in_charge_yields_and_never_touches_the_mode(tmp_path):
+    LOITER = 5
+    with running_daemon(tmp_path, FAST) as d:
+        _, first = kill_mid_flight(d, 8.0)
+        d.ap.ctl.set_mode(LOITER)  # while apfd was down, the pilot took the vehicle
+        frozen = d.setpoints()
+        d.start_again()
+        d.wait_for(lambda: "yielded_to_pilot" in states_of(read_run(run_files(d) - first)), 30, "yielded")
+        time.sleep(2.0)
+        status = d.ap.ctl.status()
+        second = read_run(run_files(d) - first)
+    assert states_of(second) == ["waiting_for_gps", "ready", "yielded_to_pilot"]
+    assert status["mode"] == LOITER and status["armed"] and not status["landed"]
+    assert status["counters"]["setpoints"] == frozen
+
+
 def test_log_rotation_and_file_cap_follow_the_config(tmp_path):
     cfg = {"mission": {"takeoff": False}, "log": {"max_bytes": 20000, "keep_files": 3}}
     with running_daemon(tmp_path, cfg) as d:
