@@ -321,8 +321,8 @@ def from_dict(raw: Any, where: str = "<config>", overrides: tuple[str, ...] = ()
     return dataclasses.replace(cfg, source=where)
 
 
-def load(path: str | Path, overrides: tuple[str, ...] = ()) -> Config:
-    """Read and validate a YAML config file; raises ConfigError naming every problem."""
+def read_yaml(path: str | Path) -> Any:
+    """A YAML file's document; unreadable or malformed files raise ConfigError with the place."""
     where = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
@@ -334,7 +334,12 @@ def load(path: str | Path, overrides: tuple[str, ...] = ()) -> Config:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise ConfigError([f"{where}: not valid YAML{at}: {getattr(exc, 'problem', exc)}"]) from None
-    return from_dict(raw, where, overrides)
+    return raw
+
+
+def load(path: str | Path, overrides: tuple[str, ...] = ()) -> Config:
+    """Read and validate a YAML config file; raises ConfigError naming every problem."""
+    return from_dict(read_yaml(path), str(path), overrides)
 
 
 def _deep_copy(raw: Any) -> Any:

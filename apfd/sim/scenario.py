@@ -41,7 +41,7 @@ from typing import Any
 import yaml
 
 from apfd.apf import ApfParams
-from apfd.config import ConfigError
+from apfd.config import ConfigError, read_yaml
 from apfd.presets import PRESETS, make_params
 
 __all__ = ["Point", "Faults", "VehicleSpec", "Circle", "Scenario", "load", "from_dict",
@@ -390,18 +390,7 @@ def from_dict(raw: Any, where: str = "<scenario>", overrides: tuple[str, ...] = 
 
 def load(path: str | Path, overrides: tuple[str, ...] = ()) -> Scenario:
     """Read and validate a scenario file; raises ConfigError naming every problem."""
-    where = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError([f"{where}: cannot read: {exc.strerror or exc}"]) from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError([f"{where}: not valid YAML{at}: {getattr(exc, 'problem', exc)}"]) from None
-    return from_dict(raw, where, overrides)
+    return from_dict(read_yaml(path), str(path), overrides)
 
 
 # --------------------------------------------------------------------------------------
