@@ -111,9 +111,16 @@ def test_set_override_is_validated_the_same_way(tmp_path):
 
 
 def test_shipped_configs_are_valid():
-    paths = sorted((REPO / "configs").glob("*.yaml")) + sorted((REPO / "configs" / "demo").glob("*.yaml"))
-    for path in paths:
+    daemon_configs = [*sorted((REPO / "configs").glob("*.yaml")), *sorted((REPO / "configs" / "sitl").glob("*.yaml"))]
+    for path in daemon_configs:
         config.load(path)
+    # The demo's shared daemon settings are a partial config: valid once the run adds its parts.
+    config.from_dict(__import__("yaml").safe_load((REPO / "configs" / "demo" / "apfd.yaml").read_text()))
+    from apfd.sim import scenario
+
+    for path in [REPO / "configs" / "demo" / "head_on.yaml", *sorted((REPO / "configs" / "scenarios").rglob("*.yaml"))]:
+        scenario.load(path)
+    assert len(daemon_configs) >= 3
 
 
 def test_cli_check_exit_codes(tmp_path):
