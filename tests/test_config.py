@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from apfd import config
 from apfd.config import ConfigError
@@ -115,7 +116,7 @@ def test_shipped_configs_are_valid():
     for path in daemon_configs:
         config.load(path)
     # The demo's shared daemon settings are a partial config: valid once the run adds its parts.
-    config.from_dict(__import__("yaml").safe_load((REPO / "configs" / "demo" / "apfd.yaml").read_text()))
+    config.from_dict(yaml.safe_load((REPO / "configs" / "demo" / "apfd.yaml").read_text()))
     from apfd.sim import scenario
 
     for path in [REPO / "configs" / "demo" / "head_on.yaml", *sorted((REPO / "configs" / "scenarios").rglob("*.yaml"))]:
