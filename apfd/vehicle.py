@@ -118,7 +118,6 @@ class MavsdkVehicle:
         # Native setpoint calls (executor threads) and the plugin's destruction (the loop,
         # or the watchdog thread) never overlap: a destroyed plugin is never called.
         self._stream_lock = threading.Lock()
-        self.streams_requested = 0
 
     # --- connection ---------------------------------------------------------------
     async def connect(self, url: str, timeout_s: float) -> None:
@@ -215,7 +214,6 @@ class MavsdkVehicle:
     async def request_streams(self) -> None:
         """Ask for every stream we use; ArduPilot sends nothing else (again after a reboot)."""
         t = self._telemetry_plugin
-        self.streams_requested += 1
         for name, rate in self.STREAM_RATES_HZ.items():
             try:
                 await getattr(t, f"set_rate_{name}")(rate)
