@@ -506,7 +506,10 @@ class Daemon:
             flags |= Status.AVOIDING
         if self.state in (State.HOLDING, State.GPS_HOLD, State.FAILSAFE):
             flags |= Status.HOLDING
-        if self.state is State.PILOT:
+        # PILOT means "not avoiding": others must not count on us giving way. True whenever
+        # our controller is not steering: yielded, passive, shadow, avoidance off, and also
+        # holding, failsafe, link lost, taking off or landing.
+        if self.state is not State.AVOIDING or self.passive or self.shadow or not self.cfg.apf.avoid:
             flags |= Status.PILOT
         return flags
 
@@ -561,12 +564,14 @@ class Daemon:
             if sid in self.table or now_s - rx_s > memory_s:
                 del self.silent[sid]
         out: list[NeighborState] = []
-        known = [(b, age_s) for b, age_s in self.table.snapshot(now_s)]
-        known += [(b, now_s - rx_s) for b, rx_s in self.silent.values()]
-        for b, age_s in known:
+        known = [(b, age_s, False) for b, age_s in self.table.snapshot(now_s)]
+        known += [(b, now_s - rx_s, True) for b, rx_s in self.silent.values()]
+        for b, age_s, silent in known:
             n, e, d = self.origin.to_ned(b.lat_deg, b.lon_deg, b.alt_m)
             vn, ve, vd = b.vel_ned_m_s
-            out.append(NeighborState(b.sender_id, n, e, d, vn, ve, vd, age_s, "beacon"))
+            # Not avoiding (its beacon says so), or silent: it will not give way.
+            kind = "noncoop" if silent or b.flags & Status.PILOT else "beacon"
+            out.append(NeighborState(b.sender_id, n, e, d, vn, ve, vd, age_s, kind))
         adsb = self.vehicle.telemetry.adsb
         for icao, a in list(adsb.items()):
             age_s = now_s - a.rx_s
