@@ -150,7 +150,8 @@ def test_status_follows_the_states_in_order(flight: Flight) -> None:
     # Every state change, in the order the daemon moved through them (READY=1 repeats "ready").
     changes = [s for i, s in enumerate(statuses) if i == 0 or s != statuses[i - 1]]
     logged = [r["state"] for r in flight.records if r.get("kind") == "state"]
-    assert changes[: len(logged)] == logged
+    assert changes[0] == "connecting"  # sent at start, before any transition
+    assert changes[1: 1 + len(logged)] == logged
     assert logged[:4] == ["waiting_for_gps", "ready", "taking_off", "avoiding"]
     assert logged[-1] == "stopped"
 
