@@ -94,9 +94,9 @@ def _start_fakeap(mav_port: int, log_path: Path) -> tuple[subprocess.Popen, dict
 
 
 def _window(pid: int, seconds: float, others: dict[str, int] | None = None) -> dict:
-    """Measure ``pid`` over ``seconds`` (and an empty-loop probe beside it)."""
-    probe = subprocess.Popen([sys.executable, "-m", "apfd.bench.traffic", "probe", "--duration-s", str(seconds)],
-                             stdout=subprocess.PIPE, env=_env())
+    """Measure ``pid`` over ``seconds`` (and the machine's stalls beside it)."""
+    monitor = subprocess.Popen([sys.executable, "-m", "apfd.bench.traffic", "stalls", "--duration-s", str(seconds)],
+                               stdout=subprocess.PIPE, env=_env())
     others = others or {}
     c0, w0, m0 = procstat.cpu_s(pid), time.monotonic(), procstat.machine_busy_s()[0]
     o0 = {k: procstat.cpu_s(p) for k, p in others.items()}
@@ -109,7 +109,7 @@ def _window(pid: int, seconds: float, others: dict[str, int] | None = None) -> d
                  if o0.get(k) is not None and o1.get(k) is not None}
     return {"t0": w0, "t1": w1, "cpu_core_share": cpu, "rss_mib": mem.get("VmRSS", 0) / 1024,
             "peak_rss_mib": mem.get("VmHWM", 0) / 1024, "threads": mem.get("Threads"),
-            "machine_busy_cores": (m1 - m0) / (w1 - w0), **other_cpu, "probe": _summary(probe, 15.0)}
+            "machine_busy_cores": (m1 - m0) / (w1 - w0), **other_cpu, "stalls": _summary(monitor, 15.0)}
 
 
 def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s: float = 20.0,
@@ -193,6 +193,9 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
     for ph in phases:
         inside = [t for t in ticks if ph["t0"] <= t["t_s"] < ph["t1"]]
         ph["lateness"] = procstat.lateness_stats([t["lateness_s"] for t in inside], TICK_PERIOD_S)
+        stalls = ph["stalls"].pop("intervals", [])
+        ph["lateness_attributed"] = procstat.attribute_to_stalls(
+            [(t["t_s"] - t["lateness_s"], t["lateness_s"]) for t in inside], stalls, TICK_PERIOD_S)
         ph["ticks_expected"] = round((ph["t1"] - ph["t0"]) / TICK_PERIOD_S)
         ph["neighbors_seen"] = max((len(t["neighbors"]) for t in inside), default=0)
         ph["states"] = sorted({t["state"] for t in inside})

@@ -8,16 +8,26 @@ simulated-time limit (``max_time_s``): the factor is then over what ran, which f
 circle must include the crowded middle (all vehicles meet at the centre).
 
 Stack engine: one fake autopilot and one daemon per vehicle (:func:`apfd.sim.stack.run_scenario`,
-no reference group), a short circle swap, sizes searched upward (doubling, then bisecting
-between the last pass and the first failure) within a wall-time budget. A size passes when
+no reference group), head-on pairs in parallel lanes (:func:`pairs_scenario`; the circle
+swap deadlocks above 16 vehicles even on the fast engine, which would measure the
+controller, not the machine), sizes searched upward (doubling, then bisecting between the
+last size that coped and the first failure) within a wall-time budget. A size passes when
 every daemon exits 0 and lands with its mission done, no pair comes closer than the
 scenario's separation, and the pooled tick lateness p99 of all daemons while flying is
-under 10 % of the period. The same scenario on the fast engine tells whether a loss of
-separation is the controller's (it happens there too) or the machine's.
+under 10 % of the period. It is *machine-bound* (inconclusive, and the search goes on) when
+only the lateness missed, and would not have without the ticks that a machine-wide stall
+explains (a stall monitor in its own process was not run at that moment either), while the
+swarm's own processes left at least a quarter of the cores idle. The same scenario on the
+fast engine tells whether a loss of separation is the controller's or the machine's.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -62,25 +72,35 @@ def fast_engine(sizes: tuple[int, ...] = (2, 16, 64, 256), limits: dict[int, flo
 
 # --- the stack engine ----------------------------------------------------------------------
 
-def _tick_lateness(flight_logs: dict[int, list[Path]]) -> tuple[list[float], dict[int, dict]]:
+def _tick_lateness(flight_logs: dict[int, list[Path]]) -> tuple[list[float], dict[int, dict],
+                                                                 list[tuple[float, float]]]:
+    """Pooled lateness of every tick flown (state avoiding), per daemon, and (scheduled, late)."""
     pooled: list[float] = []
     per: dict[int, dict] = {}
+    scheduled: list[tuple[float, float]] = []
     for vid, paths in flight_logs.items():
-        late = [r["lateness_s"] for p in paths for r in flightlog.read(p)
-                if r.get("kind") == "tick" and r.get("state") == "avoiding"]
+        ticks = [(r["t_s"] - r["lateness_s"], r["lateness_s"]) for p in paths for r in flightlog.read(p)
+                 if r.get("kind") == "tick" and r.get("state") == "avoiding"]
+        late = [x for _, x in ticks]
         pooled += late
+        scheduled += ticks
         per[vid] = procstat.lateness_stats(late, TICK_PERIOD_S)
-    return pooled, per
+    return pooled, per, scheduled
 
 
-class _CpuSampler(threading.Thread):
-    """CPU share of every process of one stack run between two instants (all still flying)."""
+class _Monitor(threading.Thread):
+    """Beside one stack run: the machine's stalls from the mission start until :meth:`stop`,
+    and the CPU share of every process of the run between two instants (all still flying)."""
 
-    def __init__(self, marker: str, t0_unix: float, t1_unix: float) -> None:
+    def __init__(self, marker: str, start_unix: float, cpu0_unix: float, cpu1_unix: float,
+                 max_s: float = 900.0) -> None:
         super().__init__(daemon=True)
-        self.marker, self.t0, self.t1 = marker, t0_unix, t1_unix
+        self.max_s = max_s  # the monitor ends by itself even if nobody stops it
+        self.marker, self.start_unix, self.t0, self.t1 = marker, start_unix, cpu0_unix, cpu1_unix
         self.result: dict = {}
-        self._stop = threading.Event()
+        self.stalls: dict = {}
+        self._halt = threading.Event()
+        self._proc: subprocess.Popen | None = None
 
     def _sample(self) -> tuple[float, dict[int, float], float]:
         pids = procstat.pids_matching(self.marker)
@@ -88,10 +108,14 @@ class _CpuSampler(threading.Thread):
         return time.monotonic(), cpu, procstat.machine_busy_s()[0]
 
     def run(self) -> None:
-        if self._stop.wait(max(0.0, self.t0 - time.time())):
+        if self._halt.wait(max(0.0, self.start_unix - time.time())):
+            return
+        self._proc = subprocess.Popen([sys.executable, "-m", "apfd.bench.traffic", "stalls", "--duration-s", f"{self.max_s:.0f}"],
+                                      stdout=subprocess.PIPE)
+        if self._halt.wait(max(0.0, self.t0 - time.time())):
             return
         w0, c0, m0 = self._sample()
-        if self._stop.wait(max(0.0, self.t1 - time.time())):
+        if self._halt.wait(max(0.0, self.t1 - time.time())):
             return
         w1, c1, m1 = self._sample()
         both = set(c0) & set(c1)
@@ -101,10 +125,22 @@ class _CpuSampler(threading.Thread):
                        "machine_busy_cores": (m1 - m0) / (w1 - w0), "rss_mib_total": rss}
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
+        self.join(5.0)
+        proc = self._proc
+        if proc is None:
+            return
+        proc.terminate()  # the monitor prints what it saw on SIGTERM
+        try:
+            out, _ = proc.communicate(timeout=10.0)
+            self.stalls = json.loads(out.decode().strip().splitlines()[-1])
+        except (subprocess.TimeoutExpired, ValueError, IndexError):
+            proc.kill()
+            proc.wait(5)
 
 
-def pairs_scenario(n: int, lane_m: float = 200.0, leg_m: float = 300.0, preset: str = "safe") -> scenario.Scenario:
+def pairs_scenario(n: int, lane_m: float = 200.0, leg_m: float = 300.0, preset: str = "safe",
+                   altitude_m: float = 10.0) -> scenario.Scenario:
     """``n // 2`` head-on pairs in parallel lanes ``lane_m`` apart, legs of ``leg_m``.
 
     Every pair is a head-on the controller resolves alone, so a failure as the swarm grows
@@ -118,7 +154,7 @@ def pairs_scenario(n: int, lane_m: float = 200.0, leg_m: float = 300.0, preset: 
         vehicles.append({"id": 2 * k + 1, "start": {"north": leg_m, "east": east},
                          "waypoints": [{"north": 0, "east": east}]})
     return scenario.from_dict({"name": f"pairs_{n}", "description": f"{n // 2} head-on pairs, lanes {lane_m:g} m apart",
-                               "altitude_m": 10, "apf": {"preset": preset}, "vehicles": vehicles})
+                               "altitude_m": altitude_m, "apf": {"preset": preset}, "vehicles": vehicles})
 
 
 def _start_times(flight_logs: dict[int, list[Path]]) -> dict[int, float | None]:
@@ -140,19 +176,22 @@ def _start_times(flight_logs: dict[int, list[Path]]) -> dict[int, float | None]:
 
 
 def _stack_trial(n: int, out_dir: Path, progress: Callable[[str], None], leg_m: float = 300.0,
-                 allowance_base_s: float = 25.0) -> dict:
+                 allowance_base_s: float = 25.0, altitude_m: float = 10.0) -> dict:
     from apfd.sim import stack
 
-    scen = pairs_scenario(n, leg_m=leg_m)
+    scen = pairs_scenario(n, leg_m=leg_m, altitude_m=altitude_m)
     ref = fast.run(scen, 0)
     fast_rep = metrics.evaluate(ref, None, scen.separation_m)
     flight_est_s = ref.sim_time_s
     # 2N processes start at once and import MAVSDK: give the common start time room to spare.
     allowance_s = allowance_base_s + 1.5 * n
     trial_dir = out_dir / f"n{n}"
+    if trial_dir.exists():
+        shutil.rmtree(trial_dir)  # an earlier run's flight logs would mix into this one's
     t_launch = time.time()
     start_unix = t_launch + allowance_s
-    sampler = _CpuSampler(str(trial_dir), start_unix + 3.0, start_unix + max(6.0, 0.5 * flight_est_s))
+    sampler = _Monitor(str(trial_dir), start_unix, start_unix + 3.0, start_unix + max(6.0, 0.5 * flight_est_s),
+                       max_s=3.0 * flight_est_s + 120.0)
     sampler.start()
     try:
         res = stack.run_scenario(scen, 0, progress=progress, out_dir=trial_dir, with_reference=False,
@@ -161,7 +200,9 @@ def _stack_trial(n: int, out_dir: Path, progress: Callable[[str], None], leg_m: 
         sampler.stop()
     rep = metrics.evaluate(res, None, scen.separation_m)
     logs = {vid: sorted((trial_dir / "avoid" / f"flightlogs-{vid}").glob("*.jsonl")) for vid in res.tracks}
-    pooled, per = _tick_lateness(logs)
+    pooled, per, scheduled = _tick_lateness(logs)
+    stalls = sampler.stalls.pop("intervals", [])
+    attributed = procstat.attribute_to_stalls(scheduled, stalls, TICK_PERIOD_S)
     starts = _start_times(logs)
     late_starters = sorted(v for v, t in starts.items() if t is None or t > start_unix + 1.0)
     lat = procstat.lateness_stats(pooled, TICK_PERIOD_S)
@@ -175,13 +216,24 @@ def _stack_trial(n: int, out_dir: Path, progress: Callable[[str], None], leg_m: 
         reasons.append(f"{sum(not t.completed for t in res.tracks.values())} vehicles did not complete")
     if rep.loss_of_separation:
         reasons.append(f"loss of separation ({rep.min_separation_m:.1f} m)")
-    if not lat.get("ticks") or lat["p99_share"] >= LATENESS_LIMIT_SHARE:
+    late = not lat.get("ticks") or lat["p99_share"] >= LATENESS_LIMIT_SHARE
+    if late:
         reasons.append(f"lateness p99 {lat.get('p99_share', float('nan')):.0%} of the period")
+    # Inconclusive rather than failed: only the lateness missed, and without the ticks that a
+    # machine-wide stall explains (the stall monitor, in its own process, was not run either)
+    # it would not have; and the swarm itself left a quarter of the cores idle, so the stalls
+    # were not its own load.
+    own = attributed["own"]
+    machine_bound = bool(late and len(reasons) == 1 and own.get("ticks")
+                         and own["p99_share"] < LATENESS_LIMIT_SHARE
+                         and sampler.result.get("cpu_cores", float("inf")) < 0.75 * (os.cpu_count() or 1))
     return {
         "vehicles": n, "scenario": scen.description, "preset": scen.preset,
-        "passed": not reasons, "reasons": reasons, "wall_s": time.time() - t_launch,
+        "passed": not reasons, "machine_bound": machine_bound, "reasons": reasons, "wall_s": time.time() - t_launch,
         "takeoff_allowance_s": allowance_s, "late_starters": late_starters, "flight_s": res.sim_time_s,
-        "lateness": lat, "worst_daemon_p99_share": worst, "min_separation_m": rep.min_separation_m,
+        "lateness": lat, "lateness_without_machine_stalls": own,
+        "machine_late_ticks": attributed["machine_late_ticks"], "stalls": sampler.stalls,
+        "worst_daemon_p99_share": worst, "min_separation_m": rep.min_separation_m,
         "loss_of_separation": rep.loss_of_separation, "completed": completed, "failed_daemons": failed,
         "fast_engine_min_separation_m": fast_rep.min_separation_m,
         "fast_engine_loss_of_separation": fast_rep.loss_of_separation, "cpu": sampler.result,
@@ -189,12 +241,12 @@ def _stack_trial(n: int, out_dir: Path, progress: Callable[[str], None], leg_m: 
 
 
 def stack_capacity(out_dir: Path, *, start: int = 2, max_n: int = 64, budget_s: float = 900.0,
-                   leg_m: float = 300.0, allowance_base_s: float = 25.0,
+                   leg_m: float = 300.0, allowance_base_s: float = 25.0, altitude_m: float = 10.0,
                    progress: Callable[[str], None] = lambda s: None, sizes: tuple[int, ...] | None = None) -> dict:
-    """The largest circle swap the stack engine flies in real time (see the module doc)."""
+    """The largest swarm the stack engine flies in real time (see the module doc)."""
     t0 = time.monotonic()
     trials: list[dict] = []
-    best, worst_fail = 0, None
+    best, worst_fail = 0, None  # for the search: a machine-bound trial counts as coping
 
     def budget_left(n: int) -> bool:
         # A trial costs about its take-off allowance plus a minute or so of flight.
@@ -203,18 +255,21 @@ def stack_capacity(out_dir: Path, *, start: int = 2, max_n: int = 64, budget_s: 
     def trial(n: int) -> bool:
         nonlocal best, worst_fail
         progress(f"  stack engine: {n} vehicles ({2 * n} processes)")
-        r = _stack_trial(n, out_dir, progress, leg_m, allowance_base_s)
+        r = _stack_trial(n, out_dir, progress, leg_m, allowance_base_s, altitude_m)
         trials.append(r)
-        progress(f"  stack engine, {n} vehicles: {'PASS' if r['passed'] else 'FAIL'}"
+        verdict = "PASS" if r["passed"] else ("INCONCLUSIVE (machine)" if r["machine_bound"] else "FAIL")
+        progress(f"  stack engine, {n} vehicles: {verdict}"
                  f"  p99 {r['lateness'].get('p99_share', float('nan')):.1%} of the period, "
                  f"min separation {r['min_separation_m'] or float('nan'):.1f} m, "
-                 f"CPU {r['cpu'].get('cpu_cores', float('nan')):.2f} cores"
+                 f"CPU {r['cpu'].get('cpu_cores', float('nan')):.2f} cores, p99 without machine stalls "
+                 f"{r['lateness_without_machine_stalls'].get('p99_share', float('nan')):.1%}"
                  + (f" ({'; '.join(r['reasons'])})" if r["reasons"] else ""))
-        if r["passed"]:
+        coped = r["passed"] or r["machine_bound"]
+        if coped:
             best = max(best, n)
         else:
             worst_fail = n if worst_fail is None else min(worst_fail, n)
-        return r["passed"]
+        return coped
 
     if sizes is not None:
         for n in sizes:
@@ -235,5 +290,6 @@ def stack_capacity(out_dir: Path, *, start: int = 2, max_n: int = 64, budget_s: 
     return {"criterion": f"all landed, no loss of separation, pooled lateness p99 < "
                          f"{LATENESS_LIMIT_SHARE:.0%} of the period",
             "scenario": f"head-on pairs in parallel lanes 200 m apart, legs of {leg_m:g} m, preset safe",
-            "largest_passing": best, "smallest_failing": worst_fail, "trials": trials,
+            "largest_passing": max((t["vehicles"] for t in trials if t["passed"]), default=0),
+            "largest_passing_or_machine_bound": best, "smallest_failing": worst_fail, "trials": trials,
             "wall_s": time.monotonic() - t0}

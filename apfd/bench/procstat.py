@@ -72,3 +72,33 @@ def lateness_stats(values: list[float], period_s: float) -> dict[str, float | in
         out[f"{name}_s"] = v
         out[f"{name}_share"] = v / period_s
     return out
+
+
+def attribute_to_stalls(ticks: list[tuple[float, float]], stalls: list[list[float]], period_s: float,
+                        sleep_s: float = 0.002, late_s: float = 0.005) -> dict:
+    """Split late ticks into the machine's and the process's own.
+
+    ``ticks``: (scheduled time, lateness) on the monotonic clock; ``stalls``: ``[start, end]``
+    gaps of a stall monitor (:mod:`apfd.bench.traffic` ``stalls``) run at the same time in its
+    own process. A tick later than ``late_s`` whose late interval is at least half covered by
+    one stall of the monitor was late because the machine ran nobody: it is counted as the
+    machine's. The rest make the "own" distribution.
+    """
+    ivs = sorted((a + sleep_s, b) for a, b in stalls)
+    starts = [a for a, _ in ivs]
+    import bisect
+
+    own: list[float] = []
+    machine = 0
+    for s, late in ticks:
+        if late > late_s:
+            w = s + late
+            i = bisect.bisect_right(starts, w)
+            covered = 0.0
+            for a, b in ivs[max(0, i - 8):i]:  # stalls are short: the last few starting before w
+                covered = max(covered, min(b, w) - max(a, s))
+            if covered >= 0.5 * late:
+                machine += 1
+                continue
+        own.append(late)
+    return {"machine_late_ticks": machine, "own": lateness_stats(own, period_s)}

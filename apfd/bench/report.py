@@ -45,12 +45,51 @@ def machine() -> dict[str, Any]:
     except (OSError, subprocess.SubprocessError):
         commit = None
     return {
+        "damon": _damon(),
         "cpu_model": model, "cpu_mhz": mhz, "cores": os.cpu_count(), "memory_mib": mem_mib,
         "python": platform.python_version(), "implementation": platform.python_implementation(),
         "kernel": platform.release(), "mavsdk": mavsdk, "commit": commit,
         "date_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "load_average_start": os.getloadavg(),
     }
+
+
+def _damon() -> list[dict] | None:
+    """Kernel DAMON monitors, if any run (their periodic page scans stall processes)."""
+    root = Path("/sys/kernel/mm/damon/admin/kdamonds")
+    out = []
+    try:
+        for k in sorted(root.iterdir()):
+            if not k.name.isdigit():
+                continue
+            entry = {"state": (k / "state").read_text().strip()}
+            ctx = k / "contexts" / "0"
+            if ctx.exists():
+                entry["operations"] = (ctx / "operations").read_text().strip()
+                iv = ctx / "monitoring_attrs" / "intervals"
+                entry["sample_us"] = int((iv / "sample_us").read_text())
+                entry["aggr_us"] = int((iv / "aggr_us").read_text())
+                entry["schemes"] = [(d / "action").read_text().strip() for d in sorted((ctx / "schemes").iterdir())
+                                    if d.name.isdigit()]
+            out.append(entry)
+    except (OSError, ValueError):
+        pass
+    return out or None
+
+
+def machine_stalls(duration_s: float) -> dict:
+    """How often this machine does not run an idle process (see apfd.bench.traffic stalls)."""
+    import json
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "apfd.bench.traffic", "stalls", "--duration-s", str(duration_s)],
+                          capture_output=True, text=True, timeout=duration_s + 30, cwd=REPO)
+    try:
+        res = json.loads(proc.stdout.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        return {}
+    res.pop("intervals", None)
+    return res
 
 
 # --- targets ---------------------------------------------------------------------------------
@@ -100,7 +139,9 @@ def targets(parts: dict[str, Any]) -> list[dict]:
             f"{r['real_time_factor']:.1f}x", r["real_time_factor"] >= 10 if r["vehicles"] >= 256 else None)
     s = parts.get("stack")
     if s:
-        add("(6) stack engine, largest real-time swarm", ">= 32 vehicles", f"{s['largest_passing']} vehicles",
+        extra = s.get("largest_passing_or_machine_bound", 0)
+        add("(6) stack engine, largest real-time swarm", ">= 32 vehicles", f"{s['largest_passing']} vehicles"
+            + (f" ({extra} if the machine-bound sizes count)" if extra > s["largest_passing"] else ""),
             s["largest_passing"] >= 32)
     a = parts.get("airtime")
     if a:
@@ -113,6 +154,13 @@ def targets(parts: dict[str, Any]) -> list[dict]:
 
 def _pct(x: float | None, nd: int = 1) -> str:
     return "-" if x is None else f"{x * 100:.{nd}f} %"
+
+
+def _stalls(st: dict) -> str:
+    """Machine stalls seen by the monitor: how many over 10 ms per minute, and the longest."""
+    if not st or not st.get("duration_s"):
+        return "-"
+    return f"{st['gaps_over_10ms'] / st['duration_s'] * 60:.0f}/min, max {st['max_gap_s'] * 1000:.0f} ms"
 
 
 def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
@@ -143,13 +191,17 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
         rows = []
         for ph in d["phases"]:
             lat = ph["lateness"]
+            att = ph.get("lateness_attributed", {})
+            st = ph.get("stalls", {})
             rows.append([ph["phase"], str(ph["neighbors_seen"]), f"{lat.get('ticks', 0)}/{ph['ticks_expected']}",
                          _pct(lat.get("p50_share")), _pct(lat.get("p99_share")), _pct(lat.get("max_share")),
-                         _pct(ph["cpu_core_share"]), f"{ph['rss_mib']:.1f}",
-                         _pct(ph.get("probe", {}).get("p99_share")), f"{ph.get('machine_busy_cores', 0):.2f}"])
+                         _pct(att.get("own", {}).get("p99_share")), str(att.get("machine_late_ticks", "-")),
+                         _stalls(st), _pct(ph["cpu_core_share"]), f"{ph['rss_mib']:.1f}",
+                         f"{ph.get('machine_busy_cores', 0):.2f}"])
         out.append(("3-4. Daemon under load (lateness as share of the 100 ms period)",
-                    ["phase", "neighbours seen", "ticks", "p50", "p99", "max", "CPU (one core)", "RSS MiB",
-                     "probe p99", "machine busy (cores)"], rows))
+                    ["phase", "neighbours seen", "ticks", "p50", "p99", "max", "p99 w/o machine stalls",
+                     "ticks late by stalls", "machine stalls", "CPU (one core)", "RSS MiB", "machine busy (cores)"],
+                    rows))
         fl = d.get("flood", {})
         if fl:
             out.append(("3b. The flood", ["target /s", "achieved /s", "sent", "read by daemon", "dropped by kernel"],
@@ -168,10 +220,12 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
     s = parts.get("stack")
     if s:
         out.append((f"6. Stack engine ({s['scenario']})",
-                    ["vehicles", "result", "p99", "worst daemon p99", "min sep m", "fast-engine min sep m",
-                     "CPU (cores)", "machine busy", "late starts", "why"],
-                    [[str(r["vehicles"]), "pass" if r["passed"] else "FAIL", _pct(r["lateness"].get("p99_share")),
-                      _pct(r["worst_daemon_p99_share"]),
+                    ["vehicles", "result", "p99", "worst daemon p99", "p99 w/o machine stalls", "machine stalls",
+                     "min sep m", "fast-engine min sep m", "CPU (cores)", "machine busy", "late starts", "why"],
+                    [[str(r["vehicles"]), "pass" if r["passed"] else ("machine-bound" if r.get("machine_bound")
+                                                                      else "FAIL"),
+                      _pct(r["lateness"].get("p99_share")), _pct(r["worst_daemon_p99_share"]),
+                      _pct(r.get("lateness_without_machine_stalls", {}).get("p99_share")), _stalls(r.get("stalls", {})),
                       "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.1f}",
                       "-" if r["fast_engine_min_separation_m"] is None else f"{r['fast_engine_min_separation_m']:.1f}",
                       f"{r['cpu'].get('cpu_cores', float('nan')):.2f}",
@@ -204,6 +258,24 @@ def text(result: dict) -> str:
 
 # --- docs/performance.md ---------------------------------------------------------------------
 
+def _machine_lines(m: dict) -> list[str]:
+    lines = []
+    st = m.get("stalls")
+    if st and st.get("duration_s"):
+        lines += ["", f"Scheduler check before the run: an idle process sleeping 2 ms at a time was not run for more "
+                  f"than 6 ms {st['gaps']} times in {st['duration_s']:.0f} s ({_stalls(st)}, "
+                  f"{st['stalled_share']:.1%} of the time stalled"
+                  + (f"; {st['half_second_phase_peak_share']:.0%} of the stalls in one 0.1 s window of every half "
+                     f"second, i.e. periodic at 2 Hz" if st.get("half_second_phase_peak_share", 0) > 0.5 else "")
+                  + ")."]
+    for d in m.get("damon") or []:
+        if d.get("state") == "on":
+            lines += [f"The kernel's DAMON monitor is on ({d.get('operations')}, sampling every "
+                      f"{d.get('sample_us', 0) / 1e6:g} s, schemes {', '.join(d.get('schemes', [])) or 'none'}): "
+                      f"its periodic physical-page scans are a likely source of periodic stalls."]
+    return lines
+
+
 def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|",
             *("| " + " | ".join(r) + " |" for r in rows)]
@@ -224,9 +296,8 @@ def markdown(result: dict) -> str:
         + (f" at {m['cpu_mhz']:.0f} MHz" if m.get("cpu_mhz") else "")
         + (f", {m['memory_mib'] / 1024:.1f} GiB" if m.get("memory_mib") else "")
         + f"; Linux {m['kernel']}; {m['implementation']} {m['python']}; mavsdk {m.get('mavsdk') or '?'}."
-        + (f" Load average at the start: {la[0]:.2f}, {la[1]:.2f}, {la[2]:.2f}"
-           f" (other work on the machine shows up in the lateness figures; the 'probe' and"
-           f" 'machine busy' columns measure it)." if la else ""),
+        + (f" Load average at the start: {la[0]:.2f}, {la[1]:.2f}, {la[2]:.2f}." if la else ""),
+        *_machine_lines(m),
         "",
         "Ratios throughout: share of the 100 ms tick period, share of one core, simulated seconds",
         "per wall second. Micro-benchmarks give the median of several timed batches and the best",
@@ -275,8 +346,11 @@ NOTES: dict[str, list[str]] = {
             "127.255.255.255. Lateness comes from the daemon's own flight log (tick records); CPU is",
             "utime+stime of the daemon process (all its threads, MAVSDK's included) over the window",
             "from /proc; RSS is VmRSS at the end of the window. The flood phase adds spoofed packets",
-            "(see 3b) on top of the 100 neighbours. 'probe p99' is the lateness of an empty asyncio",
-            "loop at 10 Hz run alongside, in its own process: the scheduler's share of the lateness."],
+            "(see 3b) on top of the 100 neighbours. A stall monitor runs beside the daemon in its own",
+            "process (sleeping 2 ms at a time, recording every wake-up more than 6 ms late): 'machine",
+            "stalls' are the moments it was not run, 'ticks late by stalls' the daemon's late ticks",
+            "(over 5 ms) at least half covered by one of them (the whole machine stood still, not the",
+            "daemon), and 'p99 w/o machine stalls' the daemon's lateness without those ticks."],
     "3b": ["Sent from one process with sendto in 1 ms batches; 'read by daemon' is the daemon's",
            "bad-tag drop counter (only the flood sends bad tags); the difference was dropped by the",
            "kernel (socket buffer full) before the daemon could read it."],
@@ -289,6 +363,10 @@ NOTES: dict[str, list[str]] = {
           "comes closer than 15 m (true positions from the fake autopilots), and the pooled tick",
           "lateness p99 of all daemons while flying is under 10 % of the period. Every daemon hears",
           "every beacon (loopback has no range) and passes all N-1 neighbours to its controller.",
+          "'Machine-bound': only the lateness missed, it would not have without the ticks a",
+          "machine-wide stall explains (see 3-4: the same stall monitor runs beside the swarm), and",
+          "the swarm's processes left a quarter of the cores idle, so the stalls were not its load;",
+          "such a size counts as coping for the search but not as a pass.",
           "'CPU' is the summed CPU of the run's processes (autopilots and daemons) mid-flight, in",
           "cores; 'machine busy' is the whole machine (other work included). Sizes double, then",
           "bisect, within a wall-time budget. The fast-engine column is the same scenario on the",
@@ -324,16 +402,21 @@ def bounds(parts: dict[str, Any]) -> list[str]:
     d = parts.get("daemon")
     if d:
         for ph in d["phases"]:
-            lat, probe = ph["lateness"], ph.get("probe", {})
+            lat = ph["lateness"]
+            att = ph.get("lateness_attributed", {})
+            own = att.get("own", {})
+            st = ph.get("stalls", {})
             if lat.get("ticks") and lat["p99_share"] >= 0.05:
-                msg = (f"(3) {ph['phase']}: daemon tick lateness p99 {lat['p99_share']:.1%} of the period; an empty "
-                       f"asyncio loop in its own process beside it saw p99 {probe.get('p99_share', float('nan')):.1%} "
-                       f"(max {probe.get('max_share', float('nan')):.0%}) while the machine was "
-                       f"{ph.get('machine_busy_cores', float('nan')):.2f} of {os.cpu_count()} cores busy")
-                if probe.get("p99_share") is not None and probe["p99_share"] >= 0.5 * lat["p99_share"]:
-                    msg += ": the late ticks are the scheduler's (other processes, the VM), not the daemon's work"
-                else:
-                    msg += f"; the daemon itself used {ph['cpu_core_share']:.1%} of a core"
+                msg = (f"(3) {ph['phase']}: tick lateness p99 {lat['p99_share']:.1%} of the period; "
+                       f"{att.get('machine_late_ticks', 0)} of {lat['ticks']} ticks were late during a machine-wide "
+                       f"stall (a monitor process saw {_stalls(st)}, with the machine "
+                       f"{ph.get('machine_busy_cores', float('nan')):.2f} of {os.cpu_count()} cores busy); without "
+                       f"them p99 is {own.get('p99_share', float('nan')):.1%}")
+                if own.get("p99_share", 1.0) < 0.05:
+                    msg += ": the missed target is the machine's, not the daemon's"
+                if st.get("half_second_phase_peak_share", 0) > 0.5:
+                    msg += (f". The stalls are periodic: {st['half_second_phase_peak_share']:.0%} of them fall in one "
+                            f"0.1 s window of every half second")
                 out.append(msg + ".")
         idle = next((p for p in d["phases"] if p["phase"] == "idle"), None)
         n10 = next((p for p in d["phases"] if p["phase"] == "n10"), None)

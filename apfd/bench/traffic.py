@@ -5,10 +5,10 @@ packets as fast as asked. Both send only to loopback broadcast (127.255.255.255)
     python -m apfd.bench.traffic neighbors --port P --key-file K --home LAT,LON,ALT \\
         --count 100 --rate-hz 5 --duration-s 60 [--centre-north M]
     python -m apfd.bench.traffic flood --port P --rate 20000 --duration-s 20
-    python -m apfd.bench.traffic probe --duration-s 30     # an empty 10 Hz asyncio loop
+    python -m apfd.bench.traffic stalls --duration-s 30    # when this machine does not run us
 
 The senders print one JSON line when done (or on SIGTERM): ``{"sent": n, "duration_s": s,
-"rate_per_s": r, "send_errors": e}``; the probe prints its lateness statistics.
+"rate_per_s": r, "send_errors": e}``; ``stalls`` prints the gaps it saw.
 
 The simulated vehicles fly as a loose swarm: offsets uniform in a disc of ``--radius-m``
 (at least 50 m) around a centre that starts at ``--centre-north`` and moves north at
@@ -146,28 +146,38 @@ def flood(args: argparse.Namespace) -> dict:
     return {"sent": sent, "duration_s": dur, "rate_per_s": sent / dur if dur > 0 else 0.0, "send_errors": errors}
 
 
-def probe(args: argparse.Namespace) -> dict:
-    """An empty asyncio loop ticking like the daemon's: how late the scheduler alone wakes us."""
-    import asyncio
+def stalls(args: argparse.Namespace) -> dict:
+    """Sleep ``--sleep-ms`` at a time and record every wake-up later than ``--gap-ms``: the
+    moments this process (and, if it is not the busy one, the whole machine) was not run.
 
-    from apfd.bench.procstat import lateness_stats
-
-    async def loop() -> list[float]:
-        period = 1.0 / args.rate_hz
-        late: list[float] = []
-        next_s = time.monotonic() + period
-        end = time.monotonic() + args.duration_s
-        while next_s < end:
-            await asyncio.sleep(max(0.0, next_s - time.monotonic()))
-            late.append(time.monotonic() - next_s)
-            next_s += period
-        return late
-
+    Returns the gaps as ``[start, end]`` on the shared monotonic clock, so that a daemon's
+    late ticks can be matched against them, and a summary.
+    """
+    sleep_s = args.sleep_ms / 1000.0
+    gap_s = args.gap_ms / 1000.0
+    gaps: list[list[float]] = []
+    t0 = last = time.monotonic()
+    end = t0 + args.duration_s
     try:
-        late = asyncio.run(loop())
+        while last < end:
+            time.sleep(sleep_s)
+            now = time.monotonic()
+            if now - last > gap_s:
+                gaps.append([last, now])
+            last = now
     except _Stopped:
-        late = []
-    return lateness_stats(late, 1.0 / args.rate_hz)
+        pass
+    dur = max(1e-9, last - t0)
+    lengths = sorted(b - a for a, b in gaps)
+    # Phase of the gaps within a half second: a periodic stall (e.g. a 2 Hz kernel scan)
+    # shows as most gaps in one 0.1 s bin.
+    bins = [0] * 5
+    for a, _ in gaps:
+        bins[int((a % 0.5) / 0.1) % 5] += 1
+    return {"duration_s": dur, "gaps": len(gaps), "gaps_per_s": len(gaps) / dur,
+            "max_gap_s": lengths[-1] if lengths else 0.0,
+            "gaps_over_10ms": sum(x > 0.01 for x in lengths), "stalled_share": sum(lengths) / dur,
+            "half_second_phase_peak_share": max(bins) / len(gaps) if gaps else 0.0, "intervals": gaps}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -193,12 +203,13 @@ def main(argv: list[str] | None = None) -> int:
     fl.add_argument("--duration-s", type=float, default=20.0)
     fl.add_argument("--key-id", type=int, default=1)
     fl.add_argument("--seed", type=int, default=4)
-    pr = sub.add_parser("probe")
-    pr.add_argument("--duration-s", type=float, default=10.0)
-    pr.add_argument("--rate-hz", type=float, default=10.0)
+    st = sub.add_parser("stalls")
+    st.add_argument("--duration-s", type=float, default=10.0)
+    st.add_argument("--sleep-ms", type=float, default=2.0)
+    st.add_argument("--gap-ms", type=float, default=6.0)
     args = p.parse_args(argv)
     signal.signal(signal.SIGTERM, _on_term)
-    out = {"neighbors": neighbors, "flood": flood, "probe": probe}[args.what](args)
+    out = {"neighbors": neighbors, "flood": flood, "stalls": stalls}[args.what](args)
     print(json.dumps(out), flush=True)
     return 0
 
