@@ -163,6 +163,11 @@ class SafetyConfig:
     watchdog_s: float = opt(1.0, lambda v: 0.1 <= v <= 5, "a number 0.1..5 (s)")
     telemetry_timeout_s: float = opt(1.0, positive, "a number > 0 (s)")
     min_gps_fix: int = opt(3, lambda v: 2 <= v <= 6, "an integer 2..6 (3 = 3D fix)")
+    min_satellites: int = opt(6, lambda v: 0 <= v <= 64, "an integer 0..64")
+    max_gps_error_m: float = opt(10.0, positive, "a number > 0 (m, the GPS's reported accuracy)")
+    # A close vehicle that falls silent in the air is remembered this long after the
+    # neighbour table forgets it, so the safe preset's caution stays on (docs/safety.md).
+    silent_neighbor_memory_s: float = opt(30.0, non_negative, "a number >= 0 (s)")
     arm_timeout_s: float = opt(120.0, positive, "a number > 0 (s)")
 
 

@@ -22,6 +22,7 @@ end alike. docs/safety.md lists every failsafe with the test that proves it.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import contextlib
 import json
 import math
@@ -68,8 +69,6 @@ LATE_TICK_S = 0.5  # a tick this late follows a stalled loop: judge telemetry ne
 STREAM_RETRY_S = 2.0  # re-request streams this often while telemetry is stale
 HOLD_RETRY_S = 1.0  # a refused BRAKE (no GPS) is asked again this often
 GPS_RECOVER_S = 3.0  # GPS good this long before a GPS hold ends
-# Defaults for safety settings the config may not have (yet): see docs/safety.md.
-SAFETY_DEFAULTS = {"max_gps_error_m": 10.0, "min_satellites": 6, "silent_neighbor_memory_s": 30.0}
 REPLAY_MEMORY_S = 3600.0  # high-water marks of forgotten senders are kept this long
 
 
@@ -124,9 +123,9 @@ class Daemon:
         self.cfg = cfg
         self.vehicle: Vehicle = vehicle or MavsdkVehicle(cfg.vehicle.mavlink_system_id)
         self.params = cfg.apf.params()
-        self.safety = {k: getattr(cfg.safety, k, v) for k, v in SAFETY_DEFAULTS.items()}
         self.state = State.CONNECTING
         self.state_since_s = time.monotonic()
+        self._stopped_from: str | None = None  # the state a signal stopped us in, for systemd
         self.switches = {
             "land_at_end": cfg.mission.land_at_end,
             "resume_after_link_loss": cfg.safety.resume_after_link_loss,
@@ -210,7 +209,7 @@ class Daemon:
             "params": _params_record(self.params), "mode": cfg.safety.mode,
             "rate_hz": cfg.apf.rate_hz, "avoid": cfg.apf.avoid,
             "mission": {"arrival_radius_m": cfg.mission.arrival_radius_m, "altitude_m": cfg.mission.altitude_m},
-            "authenticated": self.keyring is not None, "safety": self.safety,
+            "authenticated": self.keyring is not None, "safety": dataclasses.asdict(cfg.safety),
             "wall_time_s": time.time(), "t_s": time.monotonic(),
         })
 
@@ -262,7 +261,7 @@ class Daemon:
 
     async def _shutdown(self) -> None:
         """The one way out: stop streaming, hold if we were commanding, flush, tell systemd."""
-        self.notifier.stopping(f"stopping from {getattr(self, '_stopped_from', self.state.value)}")
+        self.notifier.stopping(f"stopping from {self._stopped_from or self.state.value}")
         if self._action_task is not None:
             self._action_task.cancel()
             with contextlib.suppress(BaseException):
@@ -436,8 +435,8 @@ class Daemon:
         """Good enough to fly on: usable, enough satellites, and the receiver's own
         horizontal uncertainty (GPS_RAW_INT h_acc) within ``max_gps_error_m``."""
         tel = self.vehicle.telemetry
-        return (self._position_usable(now_s) and tel.satellites >= self.safety["min_satellites"]
-                and not tel.gps_h_acc_m > self.safety["max_gps_error_m"])
+        return (self._position_usable(now_s) and tel.satellites >= self.cfg.safety.min_satellites
+                and not tel.gps_h_acc_m > self.cfg.safety.max_gps_error_m)
 
     def _status_known(self) -> bool:
         tel = self.vehicle.telemetry
@@ -559,7 +558,7 @@ class Daemon:
                 log.warning("neighbor_silent", sender_id=b.sender_id, age_s=round(now_s - rx_s, 2))
                 self.flight_log.write("neighbor_silent", {"t_s": now_s, "id": b.sender_id,
                                                           "age_s": now_s - rx_s})
-        memory_s = self.safety["silent_neighbor_memory_s"]
+        memory_s = self.cfg.safety.silent_neighbor_memory_s
         for sid, (_, rx_s) in list(self.silent.items()):
             if sid in self.table or now_s - rx_s > memory_s:
                 del self.silent[sid]
