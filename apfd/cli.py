@@ -63,6 +63,33 @@ def load_config(args: argparse.Namespace) -> config_mod.Config:
     raise config_mod.ConfigError(["no config: give --config FILE (or --sitl for SITL defaults)"])
 
 
+def start_problems(cfg: config_mod.Config) -> list[str]:
+    """What would make the daemon refuse to start, checked without starting it (--check)."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from apfd import keys
+
+    problems = []
+    b = cfg.beacon
+    try:
+        keys.load_keyring(b.key_file, b.key_id, b.previous_key_file, b.previous_key_id, b.require_key)
+    except (keys.KeyFileError, ValueError) as exc:
+        problems.append(str(exc))
+    # Prove the nearest existing directory on the way to log.dir takes a file (a probe that
+    # is removed again), so the check creates nothing; os.access would say yes to root.
+    log_dir = Path(cfg.log.dir).absolute()
+    existing = next((p for p in (log_dir, *log_dir.parents) if p.exists()), Path("/"))
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".apfd-check-", dir=existing)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        problems.append(f"log.dir {cfg.log.dir!r} is not writable ({existing}: {exc.strerror or exc})")
+    return problems
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.shadow and args.passive:
@@ -75,6 +102,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"apfd: config error: {problem}", file=sys.stderr)
         return EXIT_CONFIG
     if args.check:
+        problems = start_problems(cfg)
+        for problem in problems:
+            print(f"apfd: {problem}", file=sys.stderr)
+        if problems:
+            return EXIT_CONFIG
         print(f"{cfg.source}: ok")
         return EXIT_OK
     from apfd import daemon  # imported late: --check must not need MAVSDK

@@ -125,7 +125,7 @@ def test_shipped_configs_are_valid():
 
 
 def test_cli_check_exit_codes(tmp_path):
-    good = write(tmp_path, "apf: {preset: paper}\n")
+    good = write(tmp_path, f"apf: {{preset: paper}}\nbeacon: {{require_key: false}}\nlog: {{dir: {tmp_path}}}\n")
     ok = subprocess.run([sys.executable, "-m", "apfd", "--config", str(good), "--check"],
                         capture_output=True, text=True, timeout=60)
     assert ok.returncode == 0, ok.stderr
@@ -135,3 +135,22 @@ def test_cli_check_exit_codes(tmp_path):
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert "apf.v_max" in res.stderr and "bad.yaml" in res.stderr
+
+
+def test_cli_check_also_refuses_what_the_daemon_would_refuse(tmp_path):
+    key = tmp_path / "swarm.key"
+    key.write_text("ab" * 32)
+    key.chmod(0o644)  # readable by others
+    cfg = write(tmp_path, f"beacon: {{key_file: {key}}}\nlog: {{dir: {tmp_path / 'logs'}}}\n")
+    res = subprocess.run([sys.executable, "-m", "apfd", "--config", str(cfg), "--check"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "readable by others" in res.stderr
+    key.chmod(0o600)
+    ok = subprocess.run([sys.executable, "-m", "apfd", "--config", str(cfg), "--check"],
+                        capture_output=True, text=True, timeout=60)
+    assert ok.returncode == 0, ok.stderr
+    assert not (tmp_path / "logs").exists()  # a check changes nothing
+    bad_dir = write(tmp_path, f"beacon: {{key_file: {key}}}\nlog: {{dir: /proc/apfd-logs}}\n")
+    res = subprocess.run([sys.executable, "-m", "apfd", "--config", str(bad_dir), "--check"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "log.dir" in res.stderr
