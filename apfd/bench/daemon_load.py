@@ -99,15 +99,19 @@ def _window(pid: int, seconds: float, others: dict[str, int] | None = None) -> d
                                stdout=subprocess.PIPE, env=_env())
     others = others or {}
     c0, w0, m0 = procstat.cpu_s(pid), time.monotonic(), procstat.machine_busy_s()[0]
+    th0 = procstat.thread_cpu_s(pid)
     o0 = {k: procstat.cpu_s(p) for k, p in others.items()}
     time.sleep(seconds)
     c1, w1, m1 = procstat.cpu_s(pid), time.monotonic(), procstat.machine_busy_s()[0]
+    th1 = procstat.thread_cpu_s(pid)
     o1 = {k: procstat.cpu_s(p) for k, p in others.items()}
     mem = procstat.memory_kib(pid)
     cpu = (c1 - c0) / (w1 - w0) if c0 is not None and c1 is not None else None
     other_cpu = {f"{k}_cpu_core_share": (o1[k] - o0[k]) / (w1 - w0) for k in others
                  if o0.get(k) is not None and o1.get(k) is not None}
-    return {"t0": w0, "t1": w1, "cpu_core_share": cpu, "rss_mib": mem.get("VmRSS", 0) / 1024,
+    threads = {k: (th1[k] - th0.get(k, 0.0)) / (w1 - w0) for k in th1}
+    threads = dict(sorted(((k, v) for k, v in threads.items() if v > 0), key=lambda kv: -kv[1]))
+    return {"t0": w0, "t1": w1, "cpu_core_share": cpu, "thread_core_share": threads, "rss_mib": mem.get("VmRSS", 0) / 1024,
             "peak_rss_mib": mem.get("VmHWM", 0) / 1024, "threads": mem.get("Threads"),
             "machine_busy_cores": (m1 - m0) / (w1 - w0), **other_cpu, "stalls": _summary(monitor, 15.0)}
 

@@ -102,3 +102,23 @@ def attribute_to_stalls(ticks: list[tuple[float, float]], stalls: list[list[floa
                 continue
         own.append(late)
     return {"machine_late_ticks": machine, "own": lateness_stats(own, period_s)}
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds per thread name of ``pid`` (threads of the same name summed)."""
+    out: dict[str, float] = {}
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            raw = (task / "stat").read_text()
+        except OSError:
+            continue
+        name = raw[raw.index("(") + 1:raw.rindex(")")]
+        if task.name == str(pid):
+            name = "main"
+        fields = raw[raw.rindex(")") + 2:].split()
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return out

@@ -202,6 +202,10 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
                     ["phase", "neighbours seen", "ticks", "p50", "p99", "max", "p99 w/o machine stalls",
                      "ticks late by stalls", "machine stalls", "CPU (one core)", "RSS MiB", "machine busy (cores)"],
                     rows))
+        if any(ph.get("thread_core_share") for ph in d["phases"]):
+            out.append(("3c. Daemon CPU by thread (share of one core)", ["phase", "threads (busiest first)"],
+                        [[ph["phase"], ", ".join(f"{k} {v:.1%}" for k, v in list(ph.get("thread_core_share", {}).items())[:6])]
+                         for ph in d["phases"]]))
         fl = d.get("flood", {})
         if fl:
             out.append(("3b. The flood", ["target /s", "achieved /s", "sent", "read by daemon", "dropped by kernel"],
@@ -351,6 +355,10 @@ NOTES: dict[str, list[str]] = {
             "stalls' are the moments it was not run, 'ticks late by stalls' the daemon's late ticks",
             "(over 5 ms) at least half covered by one of them (the whole machine stood still, not the",
             "daemon), and 'p99 w/o machine stalls' the daemon's lateness without those ticks."],
+    "3c": ["Per thread from /proc/PID/task: 'main' is the asyncio loop thread (ticks, beacons in and",
+           "out, flight-log records, MAVSDK's Python callbacks); the other threads keep the process's",
+           "name ('python'): MAVSDK's native threads, the flight log's fsync thread and the loop",
+           "watchdog, summed. Resolution: one clock tick (10 ms) over the window."],
     "3b": ["Sent from one process with sendto in 1 ms batches; 'read by daemon' is the daemon's",
            "bad-tag drop counter (only the flood sends bad tags); the difference was dropped by the",
            "kernel (socket buffer full) before the daemon could read it."],
