@@ -198,8 +198,9 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
         inside = [t for t in ticks if ph["t0"] <= t["t_s"] < ph["t1"]]
         ph["lateness"] = procstat.lateness_stats([t["lateness_s"] for t in inside], TICK_PERIOD_S)
         stalls = ph["stalls"].pop("intervals", [])
-        ph["lateness_attributed"] = procstat.attribute_to_stalls(
-            [(t["t_s"] - t["lateness_s"], t["lateness_s"]) for t in inside], stalls, TICK_PERIOD_S)
+        sched = [(t["t_s"] - t["lateness_s"], t["lateness_s"]) for t in inside]
+        ph["lateness_attributed"] = procstat.attribute_to_stalls(sched, stalls, TICK_PERIOD_S)
+        ph["late_in_stall_phase"] = procstat.late_in_stall_phase(sched, stalls, 0.05 * TICK_PERIOD_S)
         ph["ticks_expected"] = round((ph["t1"] - ph["t0"]) / TICK_PERIOD_S)
         ph["neighbors_seen"] = max((len(t["neighbors"]) for t in inside), default=0)
         ph["states"] = sorted({t["state"] for t in inside})

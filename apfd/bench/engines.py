@@ -16,8 +16,9 @@ every daemon exits 0 and lands with its mission done, no pair comes closer than 
 scenario's separation, and the pooled tick lateness p99 of all daemons while flying is
 under 10 % of the period. It is *machine-bound* (inconclusive, and the search goes on) when
 only the lateness missed, and would not have without the ticks that a machine-wide stall
-explains (a stall monitor in its own process was not run at that moment either), while the
-swarm's own processes left at least a quarter of the cores idle. The same scenario on the
+explains (a stall monitor in its own process was not run at that moment either), or 90 % of
+the late ticks fall in the machine's periodic stall window (which chance would fill at most
+half), while the swarm's own processes left at least a quarter of the cores idle. The same scenario on the
 fast engine tells whether a loss of separation is the controller's or the machine's.
 """
 
@@ -203,6 +204,7 @@ def _stack_trial(n: int, out_dir: Path, progress: Callable[[str], None], leg_m: 
     pooled, per, scheduled = _tick_lateness(logs)
     stalls = sampler.stalls.pop("intervals", [])
     attributed = procstat.attribute_to_stalls(scheduled, stalls, TICK_PERIOD_S)
+    phase = procstat.late_in_stall_phase(scheduled, stalls, LATENESS_LIMIT_SHARE * TICK_PERIOD_S)
     starts = _start_times(logs)
     late_starters = sorted(v for v, t in starts.items() if t is None or t > start_unix + 1.0)
     lat = procstat.lateness_stats(pooled, TICK_PERIOD_S)
@@ -223,9 +225,13 @@ def _stack_trial(n: int, out_dir: Path, progress: Callable[[str], None], leg_m: 
     # machine-wide stall explains (the stall monitor, in its own process, was not run either)
     # it would not have; and the swarm itself left a quarter of the cores idle, so the stalls
     # were not its own load.
+    # A daemon is a bigger process than the monitor and stays stalled longer, so a late tick
+    # is also put down to the machine when the late ticks cluster in the machine's periodic
+    # stall window far beyond chance.
     own = attributed["own"]
-    machine_bound = bool(late and len(reasons) == 1 and own.get("ticks")
-                         and own["p99_share"] < LATENESS_LIMIT_SHARE
+    explained = (own.get("ticks") and own["p99_share"] < LATENESS_LIMIT_SHARE) or (
+        phase["share"] is not None and phase["share"] >= 0.9 and phase["chance"] <= 0.5)
+    machine_bound = bool(late and len(reasons) == 1 and explained
                          and sampler.result.get("cpu_cores", float("inf")) < 0.75 * (os.cpu_count() or 1))
     return {
         "vehicles": n, "scenario": scen.description, "preset": scen.preset,
@@ -233,6 +239,7 @@ def _stack_trial(n: int, out_dir: Path, progress: Callable[[str], None], leg_m: 
         "takeoff_allowance_s": allowance_s, "late_starters": late_starters, "flight_s": res.sim_time_s,
         "lateness": lat, "lateness_without_machine_stalls": own,
         "machine_late_ticks": attributed["machine_late_ticks"], "stalls": sampler.stalls,
+        "late_in_stall_phase": phase,
         "worst_daemon_p99_share": worst, "min_separation_m": rep.min_separation_m,
         "loss_of_separation": rep.loss_of_separation, "completed": completed, "failed_daemons": failed,
         "fast_engine_min_separation_m": fast_rep.min_separation_m,

@@ -102,10 +102,14 @@ def controller(sizes: tuple[int, ...] = (1, 10, 100, 256), presets: tuple[str, .
 
 
 def daemon_tick_work(sizes: tuple[int, ...] = (10, 100), preset: str = "safe", budget_s: float = 0.5,
-                     seed: int = 1) -> dict:
+                     seed: int = 1, repeats: int = 5) -> dict:
     """What the daemon does per tick besides MAVSDK: the neighbour table's expire and
     snapshot, WGS84 -> NED for every neighbour, ``tick.step``, and the flight-log record
-    (dicts + ``json.dumps``, as :class:`apfd.flightlog.FlightLog` writes it)."""
+    (dicts + ``json.dumps``, as :class:`apfd.flightlog.FlightLog` writes it).
+
+    Ticks are 100 ms apart; before each (untimed) every neighbour's next beacon is filed,
+    received 0-0.2 s before the tick, as the receive path would have done meanwhile.
+    """
     rows = []
     for n in sizes:
         rng = random.Random(seed)
@@ -113,15 +117,19 @@ def daemon_tick_work(sizes: tuple[int, ...] = (10, 100), preset: str = "safe", b
         plan = Mission((Target(5000.0, 0.0, -10.0),), 1.0)
         own = OwnState(0.0, 0.0, -10.0, 8.0, 1.0, 0.0)
         table = NeighborTable(1, timeout_s=3.0, max_senders=256)
+        senders = []
         for nb in random_neighbors(n, rng):
             lat, lon, alt = ORIGIN.to_geodetic(nb.north_m, nb.east_m, nb.down_m)
-            table.offer(Beacon(nb.sender_id, 1, 1, 0, lat, lon, alt, (nb.vel_n_m_s, nb.vel_e_m_s, 0.0),
-                               Status.GPS_OK | Status.IN_AIR, 5.0), 0.0)
-        state = {"t": 0.0, "memory": ControllerMemory(), "progress": Progress()}
-        parts = {"table": 0.0, "to_ned": 0.0, "step": 0.0, "record": 0.0}
+            senders.append((nb.sender_id, lat, lon, alt, (nb.vel_n_m_s, nb.vel_e_m_s, 0.0), rng.uniform(0.0, 0.2)))
+        flags = Status.GPS_OK | Status.IN_AIR
+        state = {"t": 0.0, "seq": 0, "memory": ControllerMemory(), "progress": Progress(), "bytes": 0}
+        parts = dict.fromkeys(("table", "to_ned", "step", "record"), 0.0)
 
         def one() -> None:
-            t = state["t"] = state["t"] + 0.001  # stays inside the table's timeout
+            t = state["t"] = state["t"] + TICK_PERIOD_S
+            seq = state["seq"] = state["seq"] + 1
+            for sid, lat, lon, alt, vel, age in senders:  # not timed: the receive path's work
+                table.offer(Beacon(sid, 1, seq, 0, lat, lon, alt, vel, flags, 5.0), t - age)
             c0 = time.perf_counter()
             table.expire(t)
             snap = table.snapshot(t)
@@ -146,11 +154,31 @@ def daemon_tick_work(sizes: tuple[int, ...] = (10, 100), preset: str = "safe", b
             parts["record"] += c4 - c3
             state["bytes"] = len(line)
 
-        t = time_per_call(one, budget_s=budget_s)
-        total = sum(parts.values())
-        rows.append({"neighbors": n, "preset": preset, **t, "tick_share": t["median_us"] * 1e-6 / TICK_PERIOD_S,
-                     "parts_share": {k: v / total for k, v in parts.items()}, "record_bytes": state["bytes"]})
+        # Calibrate the batch to the budget, then time the parts only (not the filing).
+        t0 = time.perf_counter()
+        one()
+        per_batch = max(1, int(budget_s / repeats / max(time.perf_counter() - t0, 1e-6)))
+        samples = []
+        totals = dict.fromkeys(parts, 0.0)
+        for _ in range(repeats):
+            for k in parts:
+                parts[k] = 0.0
+            for _ in range(per_batch):
+                one()
+            samples.append(sum(parts.values()) / per_batch * 1e6)
+            for k in parts:
+                totals[k] += parts[k]
+        med = statistics.median(samples)
+        whole = sum(totals.values())
+        rows.append({"neighbors": n, "preset": preset, "median_us": med, "best_us": min(samples),
+                     "calls": per_batch * repeats, "tick_share": med * 1e-6 / TICK_PERIOD_S,
+                     "parts_share": {k: v / whole for k, v in totals.items()}, "record_bytes": state["bytes"],
+                     "neighbors_in_record": len(snap_ids(table, state["t"]))})
     return {"rows": rows}
+
+
+def snap_ids(table: NeighborTable, t: float) -> list[int]:
+    return [b.sender_id for b, _ in table.snapshot(t)]
 
 
 # --- 2. beacons --------------------------------------------------------------------------

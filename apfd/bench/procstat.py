@@ -122,3 +122,42 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
         fields = raw[raw.rindex(")") + 2:].split()
         out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / CLK_TCK
     return out
+
+
+def stall_phase(stalls: list[list[float]], cycle_s: float = 0.5, width_s: float = 0.1) -> tuple[float | None, float]:
+    """Where periodic stalls fall: the start (mod ``cycle_s``) of the ``width_s`` window that
+    holds most stall starts, and the share of stalls in it (0.2 would be no periodicity)."""
+    if not stalls:
+        return None, 0.0
+    bins = 50
+    hist = [0] * bins
+    for a, _ in stalls:
+        hist[int((a % cycle_s) / cycle_s * bins) % bins] += 1
+    w = max(1, round(width_s / cycle_s * bins))
+    best, best_i = -1, 0
+    for i in range(bins):
+        c = sum(hist[(i + j) % bins] for j in range(w))
+        if c > best:
+            best, best_i = c, i
+    return best_i * cycle_s / bins, best / len(stalls)
+
+
+def late_in_stall_phase(ticks: list[tuple[float, float]], stalls: list[list[float]], late_s: float,
+                        cycle_s: float = 0.5, width_s: float = 0.1, after_s: float = 0.1) -> dict:
+    """How many ticks later than ``late_s`` were late across the machine's periodic stall window
+    (``width_s`` from :func:`stall_phase`, plus ``after_s``: a big process stays stalled longer
+    than the small monitor), against the share such a window would catch by chance."""
+    start, periodic = stall_phase(stalls, cycle_s, width_s)
+    late = [(s, x) for s, x in ticks if x > late_s]
+    if start is None or not late:
+        return {"late_ticks": len(late), "in_phase": 0, "share": None, "chance": None, "stall_periodicity": periodic}
+    span = width_s + after_s
+    hit = 0
+    for s, x in late:
+        # The late interval [s, s + x] meets [start + k*cycle, start + k*cycle + span] for some k.
+        off = (s - start) % cycle_s
+        if off <= span or off + x >= cycle_s:
+            hit += 1
+    mean_late = sum(x for _, x in late) / len(late)
+    return {"late_ticks": len(late), "in_phase": hit, "share": hit / len(late),
+            "chance": min(1.0, (span + mean_late) / cycle_s), "stall_periodicity": periodic}

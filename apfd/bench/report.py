@@ -163,6 +163,13 @@ def _stalls(st: dict) -> str:
     return f"{st['gaps_over_10ms'] / st['duration_s'] * 60:.0f}/min, max {st['max_gap_s'] * 1000:.0f} ms"
 
 
+def _phase(p: dict | None) -> str:
+    """Late ticks inside the machine's periodic stall window, against chance."""
+    if not p or p.get("share") is None:
+        return "-" if not p else f"0 of {p.get('late_ticks', 0)}"
+    return f"{p['in_phase']} of {p['late_ticks']} (chance {p['chance']:.0%})"
+
+
 def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
     """(title, header, rows) for every part that ran: the same content for text and markdown."""
     out = []
@@ -196,11 +203,11 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
             rows.append([ph["phase"], str(ph["neighbors_seen"]), f"{lat.get('ticks', 0)}/{ph['ticks_expected']}",
                          _pct(lat.get("p50_share")), _pct(lat.get("p99_share")), _pct(lat.get("max_share")),
                          _pct(att.get("own", {}).get("p99_share")), str(att.get("machine_late_ticks", "-")),
-                         _stalls(st), _pct(ph["cpu_core_share"]), f"{ph['rss_mib']:.1f}",
+                         _phase(ph.get("late_in_stall_phase")), _stalls(st), _pct(ph["cpu_core_share"]), f"{ph['rss_mib']:.1f}",
                          f"{ph.get('machine_busy_cores', 0):.2f}"])
         out.append(("3-4. Daemon under load (lateness as share of the 100 ms period)",
                     ["phase", "neighbours seen", "ticks", "p50", "p99", "max", "p99 w/o machine stalls",
-                     "ticks late by stalls", "machine stalls", "CPU (one core)", "RSS MiB", "machine busy (cores)"],
+                     "ticks late by stalls", "late (>5 %) in stall window", "machine stalls", "CPU (one core)", "RSS MiB", "machine busy (cores)"],
                     rows))
         if any(ph.get("thread_core_share") for ph in d["phases"]):
             out.append(("3c. Daemon CPU by thread (share of one core)", ["phase", "threads (busiest first)"],
@@ -224,12 +231,14 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
     s = parts.get("stack")
     if s:
         out.append((f"6. Stack engine ({s['scenario']})",
-                    ["vehicles", "result", "p99", "worst daemon p99", "p99 w/o machine stalls", "machine stalls",
+                    ["vehicles", "result", "p99", "worst daemon p99", "p99 w/o machine stalls",
+                     "late (>10 %) in stall window", "machine stalls",
                      "min sep m", "fast-engine min sep m", "CPU (cores)", "machine busy", "late starts", "why"],
                     [[str(r["vehicles"]), "pass" if r["passed"] else ("machine-bound" if r.get("machine_bound")
                                                                       else "FAIL"),
                       _pct(r["lateness"].get("p99_share")), _pct(r["worst_daemon_p99_share"]),
-                      _pct(r.get("lateness_without_machine_stalls", {}).get("p99_share")), _stalls(r.get("stalls", {})),
+                      _pct(r.get("lateness_without_machine_stalls", {}).get("p99_share")),
+                      _phase(r.get("late_in_stall_phase")), _stalls(r.get("stalls", {})),
                       "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.1f}",
                       "-" if r["fast_engine_min_separation_m"] is None else f"{r['fast_engine_min_separation_m']:.1f}",
                       f"{r['cpu'].get('cpu_cores', float('nan')):.2f}",
@@ -354,7 +363,11 @@ NOTES: dict[str, list[str]] = {
             "process (sleeping 2 ms at a time, recording every wake-up more than 6 ms late): 'machine",
             "stalls' are the moments it was not run, 'ticks late by stalls' the daemon's late ticks",
             "(over 5 ms) at least half covered by one of them (the whole machine stood still, not the",
-            "daemon), and 'p99 w/o machine stalls' the daemon's lateness without those ticks."],
+            "daemon), and 'p99 w/o machine stalls' the daemon's lateness without those ticks. The",
+            "stalls on this kind of VM are periodic (2 Hz): 'late in stall window' counts the late ticks",
+            "whose lateness spans the 0.1 s of each half second where most stalls begin (plus 0.1 s:",
+            "the daemon, a bigger process than the monitor, stays stalled longer), against the share",
+            "that window would catch by chance."],
     "3c": ["Per thread from /proc/PID/task: 'main' is the asyncio loop thread (ticks, beacons in and",
            "out, flight-log records, MAVSDK's Python callbacks); the other threads keep the process's",
            "name ('python'): MAVSDK's native threads, the flight log's fsync thread and the loop",
