@@ -209,15 +209,15 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
                     ["phase", "neighbours seen", "ticks", "p50", "p99", "max", "p99 w/o machine stalls",
                      "ticks late by stalls", "late (>5 %) in stall window", "machine stalls", "CPU (one core)", "RSS MiB", "machine busy (cores)"],
                     rows))
-        if any(ph.get("thread_core_share") for ph in d["phases"]):
-            out.append(("3c. Daemon CPU by thread (share of one core)", ["phase", "threads (busiest first)"],
-                        [[ph["phase"], ", ".join(f"{k} {v:.1%}" for k, v in list(ph.get("thread_core_share", {}).items())[:6])]
-                         for ph in d["phases"]]))
         fl = d.get("flood", {})
         if fl:
             out.append(("3b. The flood", ["target /s", "achieved /s", "sent", "read by daemon", "dropped by kernel"],
                         [[f"{d['flood_rate_target']:,.0f}", f"{fl.get('rate_per_s', 0):,.0f}", f"{fl.get('sent', 0):,}",
                           f"{fl.get('received_by_daemon', 0):,}", f"{fl.get('dropped_by_kernel', 0):,}"]]))
+        if any(ph.get("thread_core_share") for ph in d["phases"]):
+            out.append(("3c. Daemon CPU by thread (share of one core)", ["phase", "threads (busiest first)"],
+                        [[ph["phase"], ", ".join(f"{k} {v:.1%}" for k, v in list(ph.get("thread_core_share", {}).items())[:6])]
+                         for ph in d["phases"]]))
     f = parts.get("fast")
     if f:
         out.append(("5. Fast engine, circle swap (avoidance on, preset safe)",
@@ -328,7 +328,11 @@ def markdown(result: dict) -> str:
         lines += ["", *NOTES.get(title.split(".")[0], [])]
         if title.startswith("7.") and parts.get("airtime"):
             lines += [f"- {s}" for s in airtime.explain(parts["airtime"])]
-            lines += [""] + AIRTIME_NOTES
+            a12 = airtime.beacon_airtime(12.0, parts["airtime"]["beacon_hz"])
+            lines += ["", *AIRTIME_NOTES,
+                      f"A 12 Mb/s basic rate ({a12['ofdm_symbols']} symbols, a {a12['ppdu_us']:g} us frame, "
+                      f"{a12['channel_time_per_frame_us']:g} us of channel per beacon) would carry "
+                      + ", ".join(f"{v} at {k}" for k, v in a12["vehicles"].items()) + ", at a cost in range."]
     bounds = result.get("bounds")
     if bounds:
         lines += ["", "## What bounds the missed targets", ""] + [f"- {b}" for b in bounds]
@@ -384,10 +388,11 @@ NOTES: dict[str, list[str]] = {
           "comes closer than 15 m (true positions from the fake autopilots), and the pooled tick",
           "lateness p99 of all daemons while flying is under 10 % of the period. Every daemon hears",
           "every beacon (loopback has no range) and passes all N-1 neighbours to its controller.",
-          "'Machine-bound': only the lateness missed, it would not have without the ticks a",
-          "machine-wide stall explains (see 3-4: the same stall monitor runs beside the swarm), and",
-          "the swarm's processes left a quarter of the cores idle, so the stalls were not its load;",
-          "such a size counts as coping for the search but not as a pass.",
+          "'Machine-bound': only the lateness missed, and it would not have without the ticks a",
+          "machine-wide stall explains (see 3-4: the same stall monitor runs beside the swarm), or",
+          "90 % of the late ticks fell in the machine's periodic stall window (which chance fills at",
+          "most half); and the swarm's processes left a quarter of the cores idle, so the stalls were",
+          "not its own load. Such a size counts as coping for the search, not as a pass.",
           "'CPU' is the summed CPU of the run's processes (autopilots and daemons) mid-flight, in",
           "cores; 'machine busy' is the whole machine (other work included). Sizes double, then",
           "bisect, within a wall-time budget. The fast-engine column is the same scenario on the",
@@ -400,8 +405,7 @@ AIRTIME_NOTES = [
     "channel, the mean backoff counted in full per frame (several stations counting down together",
     "share idle slots, so this is slightly pessimistic). 100 % is the theoretical ceiling; broadcast",
     "frames are neither acknowledged nor retried, and their collision rate grows with the load, so",
-    "50 % is a more sensible planning figure. A higher basic rate (12 Mb/s: 22 symbols, 108 us frame)",
-    "nearly doubles the count at a cost in range.",
+    "50 % is a more sensible planning figure.",
 ]
 
 
@@ -433,7 +437,11 @@ def bounds(parts: dict[str, Any]) -> list[str]:
                        f"stall (a monitor process saw {_stalls(st)}, with the machine "
                        f"{ph.get('machine_busy_cores', float('nan')):.2f} of {os.cpu_count()} cores busy); without "
                        f"them p99 is {own.get('p99_share', float('nan')):.1%}")
-                if own.get("p99_share", 1.0) < 0.05:
+                ph_st = ph.get("late_in_stall_phase") or {}
+                if ph_st.get("share") is not None:
+                    msg += (f"; {ph_st['in_phase']} of the {ph_st['late_ticks']} ticks late by over 5 % fell in the "
+                            f"machine's periodic stall window (chance {ph_st['chance']:.0%})")
+                if own.get("p99_share", 1.0) < 0.05 or (ph_st.get("share") or 0) >= 0.9:
                     msg += ": the missed target is the machine's, not the daemon's"
                 if st.get("half_second_phase_peak_share", 0) > 0.5:
                     msg += (f". The stalls are periodic: {st['half_second_phase_peak_share']:.0%} of them fall in one "
@@ -444,9 +452,9 @@ def bounds(parts: dict[str, Any]) -> list[str]:
         if idle and n10 and n10["cpu_core_share"] >= 0.03:
             tw = (c or {}).get("tick_work", {}).get("rows", [])
             t10 = _row(tw, neighbors=10)
-            msg = (f"(4) CPU at 10 neighbours {n10['cpu_core_share']:.1%} of a core, of which "
-                   f"{idle['cpu_core_share']:.1%} with no neighbours at all (MAVSDK's telemetry and setpoints, "
-                   f"the 10 Hz loop, 5 Hz beacons, the flight log)")
+            msg = (f"(4) CPU at 10 neighbours {n10['cpu_core_share']:.1%} of a core; with no neighbours at all the "
+                   f"daemon used {idle['cpu_core_share']:.1%} (MAVSDK's telemetry and setpoints, the 10 Hz loop, "
+                   f"5 Hz beacons, the flight log: see 3c), so the baseline, not the neighbours, misses the target")
             if t10:
                 msg += (f"; the per-tick work at 10 neighbours is {t10['median_us']:.0f} us "
                         f"({t10['tick_share']:.2%} of a core at 10 Hz), {t10['parts_share']['record']:.0%} of it the "
@@ -472,16 +480,21 @@ def bounds(parts: dict[str, Any]) -> list[str]:
             if ms:
                 phys = 50 * n * ms * 1e-6
                 msg += (f"; the 50 Hz vehicle model {50 * n} x {ms:.1f} us = {phys:.3f} s (ceiling {1 / phys:.0f}x). "
-                        f"One CPython core cannot reach 10x here; see the proposals in the report")
+                        f"One CPython core cannot reach 10x here (speed-ups are proposed in issue 8's report)")
             out.append(msg + ".")
     s = parts.get("stack")
     if s and s["trials"]:
         best = s["largest_passing"]
-        fails = [t for t in s["trials"] if not t["passed"]]
-        passes = [t for t in s["trials"] if t["passed"]]
+        coping = [t for t in s["trials"] if t["passed"] or t.get("machine_bound")]
+        fails = [t for t in s["trials"] if not (t["passed"] or t.get("machine_bound"))]
         if best < 32:
-            msg = f"(6) largest real-time swarm {best} vehicles"
-            ref = max(passes, key=lambda t: t["vehicles"]) if passes else (min(fails, key=lambda t: t["vehicles"]))
+            msg = f"(6) largest real-time swarm {best} vehicles by the strict criterion"
+            if coping:
+                big = max(coping, key=lambda t: t["vehicles"])
+                msg += (f", {big['vehicles']} counting the machine-bound sizes (every late tick but a few fell in "
+                        f"the machine's periodic stall window, with the swarm's own processes using "
+                        f"{big['cpu'].get('cpu_cores', float('nan')):.2f} of {os.cpu_count()} cores)")
+            ref = max(coping, key=lambda t: t["vehicles"]) if coping else min(fails, key=lambda t: t["vehicles"])
             cpu = ref["cpu"].get("cpu_cores")
             if cpu:
                 per = cpu / ref["vehicles"]
@@ -491,6 +504,12 @@ def bounds(parts: dict[str, Any]) -> list[str]:
                         f"work grows with the number of neighbours it hears")
             if fails:
                 first = min(fails, key=lambda t: t["vehicles"])
+                ph = first.get("late_in_stall_phase") or {}
                 msg += f"; {first['vehicles']} failed: {'; '.join(first['reasons'])}"
+                if ph.get("share") is not None:
+                    msg += (f" ({ph['in_phase']} of its {ph['late_ticks']} late ticks in the stall window, chance "
+                            f"{ph['chance']:.0%}; without the monitor-matched stalls p99 "
+                            f"{first.get('lateness_without_machine_stalls', {}).get('p99_share', float('nan')):.1%}; "
+                            f"the machine was {first['cpu'].get('machine_busy_cores', float('nan')):.2f} cores busy)")
             out.append(msg + ".")
     return out
