@@ -84,7 +84,7 @@ class ControllerMemory:
     gated: tuple[tuple[int, float], ...] = ()  # (id, last time gated in): gate hysteresis
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built per neighbour per tick, 4x cheaper; never mutated
 class NeighborTerm:
     """One neighbour's part in a tick's decision (diagnostics)."""
 

@@ -8,7 +8,7 @@ velocity. Inputs and outputs are plain values that serialise to JSON and back ex
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 from apfd import apf, mission
 from apfd.apf import ApfParams, ControllerMemory, Diagnostics
@@ -51,11 +51,21 @@ def step(inp: TickInput, plan: Mission, params: ApfParams, own_id: int) -> TickO
 
 # --- the flight-log form --------------------------------------------------------------
 
+_OWN_FIELDS = tuple(f.name for f in fields(OwnState))
+_NEIGHBOR_FIELDS = tuple(f.name for f in fields(NeighborState))
+
+
+def _as_dict(value, names: tuple[str, ...]) -> dict:
+    # dataclasses.asdict() deep-copies recursively: ~30x slower for these flat records,
+    # and the daemon writes one per tick with every neighbour in it.
+    return {name: getattr(value, name) for name in names}
+
+
 def input_record(inp: TickInput) -> dict:
     return {
         "t_s": inp.t_s,
-        "own": asdict(inp.own),
-        "neighbors": [asdict(n) for n in inp.neighbors],
+        "own": _as_dict(inp.own, _OWN_FIELDS),
+        "neighbors": [_as_dict(n, _NEIGHBOR_FIELDS) for n in inp.neighbors],
         "progress": inp.progress.index,
         "memory": {"last_t_s": inp.memory.last_t_s, "last_command": list(inp.memory.last_command),
                    "sides": [list(s) for s in inp.memory.sides],
