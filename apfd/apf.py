@@ -43,8 +43,9 @@ class ApfParams:
     tie_break_front_deg: float = 90.0  # a neighbour within this bearing of our course is "ahead"
     tie_break_miss_m: float = 2.0  # predicted miss below this is a tie: give way to the right
     tie_break_hold_s: float = 5.0  # hysteresis: a chosen side is kept at least this long
-    closing_gate: bool = False  # 2. gate on max(neighbour speed, closing speed, own speed)
+    closing_gate: bool = False  # 2. gate on max(neighbour speed, closing speed)
     gate_hold_s: float = 0.0  # 2. once gated in, stay gated in this long (0 = off)
+    gate_fade_m: float = 0.0  # 4. repulsion fades in over this depth past the gate's edge (0 = off)
     min_radius_m: float = 0.0  # 2. always react inside this radius (hovering vehicles)
     predict: bool = False  # 3. predict each neighbour to now from its beacon age
     max_predict_s: float = 2.0  # never extrapolate further than this
@@ -242,7 +243,7 @@ def compute(
     own_speed = math.hypot(ovn, ove)
     caution_r, stale_after = params.stale_caution_radius_m, params.stale_after_s
     min_radius, hold_s, alpha = params.min_radius_m, params.gate_hold_s, params.alpha
-    tie_break = params.tie_break
+    tie_break, fade_m = params.tie_break, params.gate_fade_m
     hypot = math.hypot
     for n in neighbors:
         sid = n.sender_id
@@ -261,14 +262,15 @@ def compute(
         if d < COINCIDENT_M:
             d = COINCIDENT_M
         r = hypot(nvn, nve)  # eq. 2's r: the neighbour's speed...
-        if closing_gate:  # ...or (safe) the fastest of it, the closing speed and ours
+        if closing_gate:  # ...or (safe) the closing speed, if faster: a hovering one too
             closing = ((nvn - ovn) * rel[0] + (nve - ove) * rel[1]) / d_true if d_true > COINCIDENT_M else 0.0
-            r = max(r, closing, own_speed)
+            r = max(r, closing)
         if caution_r > 0.0 and n.age_s > stale_after and d < caution_r:
             caution = True
+        gate_m = (ttr_adsb if adsb else ttr_beacon) * r
         if d < min_radius:
             reason = "min_radius"
-        elif d < (ttr_adsb if adsb else ttr_beacon) * r:  # eq. 2, as gated_in()
+        elif d < gate_m:  # eq. 2, as gated_in()
             reason = "time_to_react"
         elif hold_s > 0.0 and now_s - gated_at.get(sid, -math.inf) < hold_s:
             reason = "gate_hold"
@@ -276,6 +278,13 @@ def compute(
             terms.append(NeighborTerm(sid, d_true, False, (0.0, 0.0), "far"))
             continue
         magnitude = repulsion_speed(d, v_max, alpha)
+        if fade_m > 0.0:
+            # Eq. 3 switched on at full strength at the gate's edge is a step in the field:
+            # no equilibrium there, so a vehicle near its goal cycles in and out of the gate.
+            # Faded in over fade_m past the edge, the field is continuous.
+            depth = (min_radius if min_radius > gate_m else gate_m) - d
+            if depth < fade_m:
+                magnitude *= depth / fade_m if depth > 0.0 else 0.0
         if d_true > COINCIDENT_M:
             direction = (rel[0] / d_true, rel[1] / d_true)
         else:

@@ -17,7 +17,7 @@ PAPER: dict[str, Any] = {}  # ApfParams' defaults are the paper's values with fe
 SAFE: dict[str, Any] = {
     "tie_break": True,
     "closing_gate": True,
-    "gate_hold_s": 2.0,
+    "gate_fade_m": 20.0,
     "min_radius_m": 40.0,
     "predict": True,
     "gps_margin_m": 5.0,

@@ -77,7 +77,7 @@ def test_min_radius_reacts_when_everyone_is_slow():
 
 
 def test_gate_hold_keeps_a_neighbour_gated_in_after_the_gate_closes():
-    p = only(gate_hold_s=2.0)
+    p = only(gate_hold_s=2.0)  # off in safe (the fade does its job), still a switch
     out = compute(own(), [nb(n=100.0, vn=-10.0)], NORTH, p, 0.0)
     assert out.diagnostics.neighbors[0].gated_in
     # It stopped: eq. 2 alone would let go at once.
@@ -140,11 +140,11 @@ def test_adsb_traffic_gets_its_own_larger_margins():
     assert math.hypot(*near_a) > math.hypot(*near_b)
 
 
-def _fly_pair(params, steps_s=120.0):
+def _fly_pair(params, steps_s=120.0, leg_m=400.0):
     """Two vehicles head-on in closed loop (model at 50 Hz, controller at 10 Hz, perfect beacons)."""
-    plans = [Mission((Target(400.0, 0.0, -10.0),)), Mission((Target(0.0, 0.0, -10.0),))]
+    plans = [Mission((Target(leg_m, 0.0, -10.0),)), Mission((Target(0.0, 0.0, -10.0),))]
     states = []
-    for start in (0.0, 400.0):
+    for start in (0.0, leg_m):
         s = model.initial_state(start, 0.0)
         for command in (lambda s: model.set_mode(s, model.Mode.GUIDED), model.arm,
                         lambda s: model.takeoff(s, 10.0)):
@@ -211,3 +211,22 @@ def test_the_feature_doc_states_the_presets_values():
             assert value == str(actual).lower(), name
         else:
             assert float(value) == pytest.approx(actual), name
+
+
+def test_gate_fade_makes_the_repulsion_continuous_at_the_gate_edge():
+    p = only(closing_gate=True, gate_fade_m=20.0)
+    # Closing at 10 m/s with timeToReact 15 s: the gate's edge is at 150 m.
+    just_in = compute(own(vn=0.0), [nb(n=149.0)], None, p).diagnostics.repulsion_sum
+    deeper = compute(own(vn=0.0), [nb(n=140.0)], None, p).diagnostics.repulsion_sum
+    step = compute(own(vn=0.0), [nb(n=149.0)], None, only(closing_gate=True)).diagnostics.repulsion_sum
+    assert math.hypot(*just_in) < 0.1 * math.hypot(*step)  # no jump at the edge
+    assert math.hypot(*just_in) < math.hypot(*deeper)  # grows smoothly inward
+
+
+def test_two_vehicles_whose_goals_are_too_close_come_to_rest_not_to_a_limit_cycle():
+    # Goals 40 m apart, inside the safe preset's 40 m + margin radius: neither can sit on its
+    # goal; without the fade they cycled in and out of the gate for ever.
+    states, _, commands, min_d = _fly_pair(SAFE, steps_s=150.0, leg_m=40.0)
+    assert min_d > 15.0
+    for cmds in commands:
+        assert all(math.hypot(n, e) < 0.05 for n, e in cmds[-100:])  # the last 10 s: at rest

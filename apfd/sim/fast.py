@@ -144,7 +144,8 @@ _REVIEWED_FIELDS = frozenset({
     "closing_gate", "min_radius_m", "predict", "max_predict_s", "gps_margin_m", "stale_after_s",
     "stale_caution_radius_m", "stale_speed_m_s", "accel_limit_m_s2", "vertical_margin_m",
     "adsb_margin_m", "adsb_time_to_react",
-    "tie_break_miss_m", "gate_hold_s",  # a held neighbour is in the memory's `gated`, which the cutoff always keeps
+    "tie_break_miss_m", "gate_fade_m",  # fading only weakens repulsion inside the same reach
+    "gate_hold_s",  # a held neighbour is in the memory's `gated`, which the cutoff always keeps
 })
 CUTOFF_SLACK_M = 1.0  # far above float rounding; keeps every comparison on the safe side
 
