@@ -11,6 +11,8 @@ path, the value and what was expected, in the manner of Klipper's config errors:
 
 from __future__ import annotations
 
+import copy
+
 import dataclasses
 import math
 import types
@@ -315,7 +317,7 @@ def from_dict(raw: Any, where: str = "<config>", overrides: tuple[str, ...] = ()
         raw = {}
     if not isinstance(raw, dict):
         raise ConfigError([f"{where}: expected a YAML mapping at the top level, got {type(raw).__name__}"])
-    raw = _deep_copy(raw)
+    raw = copy.deepcopy(raw)
     for assignment in overrides:
         _apply_override(raw, assignment, problems)
     cfg = _build(Config, raw, "", problems, where)
@@ -345,11 +347,3 @@ def read_yaml(path: str | Path) -> Any:
 def load(path: str | Path, overrides: tuple[str, ...] = ()) -> Config:
     """Read and validate a YAML config file; raises ConfigError naming every problem."""
     return from_dict(read_yaml(path), str(path), overrides)
-
-
-def _deep_copy(raw: Any) -> Any:
-    if isinstance(raw, dict):
-        return {k: _deep_copy(v) for k, v in raw.items()}
-    if isinstance(raw, list):
-        return [_deep_copy(v) for v in raw]
-    return raw

@@ -31,6 +31,8 @@ by position (``vehicles.0.waypoints.0.north=300``).
 
 from __future__ import annotations
 
+import copy
+
 import dataclasses
 import math
 import typing
@@ -404,7 +406,7 @@ def apply_overrides(raw: dict, overrides: tuple[str, ...] | list[str], problems:
     """
     own = problems is None
     p = problems if problems is not None else _Problems("--set")
-    out = _deep_copy(raw)
+    out = copy.deepcopy(raw)
     for assignment in overrides:
         key_path, sep, text = assignment.partition("=")
         if not sep or not key_path.strip():
@@ -469,11 +471,3 @@ def _index(part: str, node: list) -> int | None:
                 return pos
         return None
     return idx if 0 <= idx < len(node) else None
-
-
-def _deep_copy(raw: Any) -> Any:
-    if isinstance(raw, dict):
-        return {k: _deep_copy(v) for k, v in raw.items()}
-    if isinstance(raw, list):
-        return [_deep_copy(v) for v in raw]
-    return raw
