@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import selectors
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
@@ -18,15 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from apfd.sim.control import FakeApControl
+from apfd.sim.stack import free_udp_port
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago (bind port 0, read it, close)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass

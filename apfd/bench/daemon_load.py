@@ -18,7 +18,6 @@ import os
 import secrets
 import selectors
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -29,16 +28,11 @@ import yaml
 
 from apfd import flightlog
 from apfd.bench import procstat
+from apfd.sim.stack import free_udp_port
 
 HOME = (39.4816, -0.3462, 30.0)
 LEG_NORTH_M = 20_000.0  # far enough that the mission never ends during the benchmark
 TICK_PERIOD_S = 0.1
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _env() -> dict[str, str]:
