@@ -164,7 +164,7 @@ class Daemon:
             print(f"apfd: WARNING: {msg}", flush=True)
         self.flight_log.write("start", {
             "schema": flightlog.SCHEMA, "vehicle_id": cfg.vehicle.id, "epoch": self.epoch,
-            "params": _params_record(self.params), "mode": cfg.safety.mode,
+            "params": dataclasses.asdict(self.params), "mode": cfg.safety.mode,
             "rate_hz": cfg.apf.rate_hz, "avoid": cfg.apf.avoid,
             "mission": {"arrival_radius_m": cfg.mission.arrival_radius_m, "altitude_m": cfg.mission.altitude_m},
             "authenticated": self.keyring is not None, "safety": dataclasses.asdict(cfg.safety),
@@ -748,12 +748,6 @@ class _Stop(Exception):
 def _clamp_vel(v: tuple[float, float, float]) -> tuple[float, float, float]:
     lim = beacon_codec.VEL_MAX_M_S
     return tuple(max(-lim, min(lim, x)) if math.isfinite(x) else 0.0 for x in v)  # type: ignore[return-value]
-
-
-def _params_record(params) -> dict:
-    from dataclasses import asdict
-
-    return asdict(params)
 
 
 def _lateness_summary(values: list[float]) -> dict[str, float]:
