@@ -1,3 +1,3 @@
-from apfd.cli import main
+from apfd.shell.cli import main
 
 raise SystemExit(main())

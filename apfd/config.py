@@ -23,8 +23,8 @@ from typing import Any, Callable
 
 import yaml
 
-from apfd.apf import ApfParams
-from apfd.presets import PRESETS, make_params
+from apfd.core.apf import ApfParams
+from apfd.core.presets import PRESETS, make_params
 
 
 class ConfigError(ValueError):

@@ -20,9 +20,8 @@ from typing import Any, Callable, Iterator
 import yaml
 from fakeap_fixtures import REPO, FakeAp, free_udp_port, start_fakeap, stop_fakeap
 
-from apfd import beacon as bc
-from apfd import flightlog
-
+from apfd.core import beacon as bc
+from apfd.shell import flightlog
 HOME = "39.4816,-0.3462,30,0"
 
 

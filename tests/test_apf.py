@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apfd import apf
-from apfd.apf import ApfParams, Target, attraction_speed, compute, gated_in, repulsion_speed
-from apfd.presets import make_params
-from apfd.state import NeighborState, OwnState
+from apfd.core import apf
+from apfd.core.apf import ApfParams, Target, attraction_speed, compute, gated_in, repulsion_speed
+from apfd.core.presets import make_params
+from apfd.core.state import NeighborState, OwnState
 
 PAPER = make_params("paper")
 SAFE = make_params("safe")

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 from daemon_harness import run_cli, running_daemon, ticks
 
-from apfd import beacon as bc
-from apfd.beacon import Beacon, Key, Status
+from apfd.core import beacon as bc
+from apfd.core.beacon import Beacon, Key, Status
 
 LAT, LON, ALT = 39.4816, -0.3462, 40.0
 
@@ -160,7 +160,7 @@ def _b(sender: int, epoch: int, seq: int) -> Beacon:
 
 
 def test_replay_marks_survive_expiry_and_eviction_and_a_restart_still_gets_in():
-    from apfd.neighbors import NeighborTable, Verdict
+    from apfd.core.neighbors import NeighborTable, Verdict
 
     t = NeighborTable(1, timeout_s=3.0, max_senders=2, remember_s=100.0)
     assert t.offer(_b(5, 4, 10), 0.0) is Verdict.ACCEPTED
@@ -178,7 +178,7 @@ def test_replay_marks_survive_expiry_and_eviction_and_a_restart_still_gets_in():
 
 
 def test_replay_marks_are_bounded_in_number_and_time():
-    from apfd.neighbors import NeighborTable, Verdict
+    from apfd.core.neighbors import NeighborTable, Verdict
 
     t = NeighborTable(1, timeout_s=1.0, max_senders=4096, remember_s=50.0, max_remembered=100)
     for sid in range(2, 1002):  # a thousand senders come and go

@@ -15,8 +15,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apfd import beacon as bc
-from apfd.beacon import (
+from apfd.core import beacon as bc
+from apfd.core.beacon import (
     GPS_ERROR_UNKNOWN_M,
     PACKET_SIZE,
     Beacon,

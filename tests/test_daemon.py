@@ -5,7 +5,7 @@ import time
 
 from daemon_harness import beacon_listener, running_daemon, ticks
 
-from apfd.beacon import Status
+from apfd.core.beacon import Status
 
 LOITER, BRAKE = 5, 17
 

@@ -6,7 +6,7 @@ is one where the paper's method keeps them well over 15 m apart (about 34 m in t
 engine), so the assertion tests the stack, not the method's known weakness.
 """
 
-from apfd import flightlog
+from apfd.shell import flightlog
 from apfd.sim import metrics, scenario, stack
 
 SCENARIO = {

@@ -15,7 +15,7 @@ import time
 import pytest
 from daemon_harness import report_metric, running_daemon, states_of, ticks
 
-from apfd.supervisor import Event, State, next_state
+from apfd.core.supervisor import Event, State, next_state
 
 GUIDED, LOITER, BRAKE = 4, 5, 17
 FAST = {"mission": {"altitude_m": 5}}  # a short climb: the failsafes happen in the air

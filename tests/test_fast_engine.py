@@ -103,7 +103,7 @@ def test_beacon_faults_are_applied():
 
 
 def test_beacon_delay_shows_in_neighbour_ages():
-    from apfd import tick
+    from apfd.core import tick
     ages = []
     real_step = tick.step
 

@@ -2,9 +2,7 @@
 
 import pytest
 
-from apfd import flightlog
-
-
+from apfd.shell import flightlog
 def test_write_read_round_trip(tmp_path):
     log = flightlog.FlightLog(tmp_path, "run")
     for i in range(5):

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from apfd.geo import WGS84_A_M, WGS84_F, GeoOrigin, ecef_to_geodetic, geodetic_to_ecef
+from apfd.core.geo import WGS84_A_M, WGS84_F, GeoOrigin, ecef_to_geodetic, geodetic_to_ecef
 
 A = WGS84_A_M
 F = WGS84_F
@@ -17,7 +17,7 @@ E2 = F * (2 - F)
 
 
 def vincenty_inverse_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
-    """Geodesic distance on the WGS84 ellipsoid (Vincenty 1975), independent of apfd.geo."""
+    """Geodesic distance on the WGS84 ellipsoid (Vincenty 1975), independent of apfd.core.geo."""
     u1 = math.atan((1 - F) * math.tan(math.radians(lat1)))
     u2 = math.atan((1 - F) * math.tan(math.radians(lat2)))
     big_l = math.radians(lon2 - lon1)
@@ -101,7 +101,7 @@ def test_geodetic_round_trip_under_a_millimetre(origin: GeoOrigin, dlat: float, 
 def test_horizontal_distance_matches_the_geodesic_within_5_km(
     lat0: float, lon0: float, bearing: float, scale: float
 ) -> None:
-    # A point up to about 5 km away, in degrees (not via apfd.geo), on the ellipsoid.
+    # A point up to about 5 km away, in degrees (not via apfd.core.geo), on the ellipsoid.
     dlat = scale * 0.045 * math.cos(bearing)
     dlon = scale * 0.045 * math.sin(bearing) / math.cos(math.radians(lat0))
     lat, lon = lat0 + dlat, (lon0 + dlon + 180.0) % 360.0 - 180.0

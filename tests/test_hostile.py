@@ -26,9 +26,9 @@ import pytest
 import yaml
 from daemon_harness import report_metric, rss_kb, run_cli
 
-from apfd import beacon as bc
-from apfd import flightlog
-from apfd.beacon import Beacon, Key, Status
+from apfd.core import beacon as bc
+from apfd.shell import flightlog
+from apfd.core.beacon import Beacon, Key, Status
 
 FLOOD_PPS = 20_000
 FLOOD_S = 14.0

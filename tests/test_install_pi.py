@@ -14,8 +14,7 @@ from pathlib import Path
 import pytest
 
 from apfd import config as config_mod
-from apfd import keys
-
+from apfd.shell import keys
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "tools" / "install-pi"
 PI_CONFIG = ROOT / "configs" / "pi.yaml"

@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from apfd.beacon import Beacon
-from apfd.neighbors import COUNTER_NAMES, NeighborTable, Verdict
+from apfd.core.beacon import Beacon
+from apfd.core.neighbors import COUNTER_NAMES, NeighborTable, Verdict
 
 OWN = 1
 

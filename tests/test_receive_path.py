@@ -2,10 +2,10 @@
 
 import random
 
-from apfd import beacon as bc
-from apfd.beacon import Beacon, Key, Keyring, Status
-from apfd.neighbors import NeighborTable
-from apfd.transport import BeaconReceiver
+from apfd.core import beacon as bc
+from apfd.core.beacon import Beacon, Key, Keyring, Status
+from apfd.core.neighbors import NeighborTable
+from apfd.shell.transport import BeaconReceiver
 
 KEY = Keyring(Key(2, b"k" * 32), Key(1, b"o" * 32))
 

@@ -18,11 +18,13 @@ from pathlib import Path
 
 import pytest
 
-from apfd import flightlog, replay, tick
-from apfd.apf import ControllerMemory, Target
-from apfd.mission import Mission, Progress
-from apfd.presets import make_params
-from apfd.state import NeighborState, OwnState
+from apfd.shell import flightlog
+from apfd.replay import cli as replay
+from apfd.core import tick
+from apfd.core.apf import ControllerMemory, Target
+from apfd.core.mission import Mission, Progress
+from apfd.core.presets import make_params
+from apfd.core.state import NeighborState, OwnState
 
 # --------------------------------------------------------------------------------------
 # The real stack run
@@ -218,7 +220,7 @@ def write_synthetic_log(directory: Path, preset: str = "safe", vehicle_id: int =
                         takeoff_ticks: int = 20, stem: str | None = None, **overrides) -> Path:
     """A head-on flight as the daemon logs it: own vehicle follows its commands, the other
     flies straight at it. During the first ``takeoff_ticks`` (state taking_off) the daemon
-    does not keep memory or progress, as in apfd.daemon."""
+    does not keep memory or progress, as in apfd.shell.daemon."""
     params = make_params(preset, overrides)
     log = flightlog.FlightLog(directory, stem or f"apfd-{vehicle_id}-20250101-000000-4242")
     log.write("start", {"schema": flightlog.SCHEMA, "vehicle_id": vehicle_id, "epoch": 1,

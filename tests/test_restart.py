@@ -11,8 +11,7 @@ from pathlib import Path
 
 from daemon_harness import run_cli, running_daemon, states_of, ticks
 
-from apfd import flightlog
-
+from apfd.shell import flightlog
 BRAKE, LAND = 17, 9
 FAST = {"mission": {"altitude_m": 5}}
 

@@ -5,12 +5,12 @@ import math
 
 import pytest
 
-from apfd import tick
-from apfd.apf import ControllerMemory, Target, compute
-from apfd.mission import Mission, Progress
-from apfd.presets import make_params
+from apfd.core import tick
+from apfd.core.apf import ControllerMemory, Target, compute
+from apfd.core.mission import Mission, Progress
+from apfd.core.presets import make_params
 from apfd.sim import model
-from apfd.state import NeighborState, OwnState
+from apfd.core.state import NeighborState, OwnState
 
 SAFE = make_params("safe")
 PAPER = make_params("paper")

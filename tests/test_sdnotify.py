@@ -1,4 +1,4 @@
-"""apfd.sdnotify against a fake NOTIFY_SOCKET (a bound AF_UNIX datagram socket)."""
+"""apfd.shell.sdnotify against a fake NOTIFY_SOCKET (a bound AF_UNIX datagram socket)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from apfd.sdnotify import NotifyListener, Notifier, WatchdogGate
+from apfd.shell.sdnotify import NotifyListener, Notifier, WatchdogGate
 
 WAIT_S = 2.0  # bound on every receive; messages on a local socket arrive at once
 
@@ -174,7 +174,7 @@ def test_socket_recreated_receiver_keeps_working(tmp_path: Path) -> None:
 def test_child_process_notifies_with_its_own_pid(listener: NotifyListener) -> None:
     # The shape of the daemon end-to-end test: a subprocess with NOTIFY_SOCKET set.
     code = (
-        "from apfd.sdnotify import Notifier\n"
+        "from apfd.shell.sdnotify import Notifier\n"
         "n = Notifier.from_env()\n"
         "n.ready('ready'); n.watchdog(); n.stopping()\n"
     )

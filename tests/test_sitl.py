@@ -29,9 +29,10 @@ import yaml
 from daemon_harness import beacon_listener
 from fakeap_fixtures import REPO, free_udp_port
 
-from apfd import cli, flightlog
+from apfd.shell import cli
+from apfd.shell import flightlog
 from apfd import config as config_mod
-from apfd.geo import GeoOrigin
+from apfd.core.geo import GeoOrigin
 from apfd.sim.control import FakeApControl
 
 SITL_BASE_PORT = 14550

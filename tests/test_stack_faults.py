@@ -9,7 +9,7 @@ import pytest
 from daemon_harness import report_metric
 
 from fakeap_fixtures import REPO
-from apfd import flightlog
+from apfd.shell import flightlog
 from apfd.sim import metrics, scenario, stack
 
 FAULTS = ("faults.beacon_loss=0.3", "faults.beacon_delay_s=0.3", "faults.beacon_duplicate=0.2",

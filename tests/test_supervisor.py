@@ -1,6 +1,6 @@
 """The supervisor table: the happy path, every failsafe row, and guards."""
 
-from apfd.supervisor import ACTIONS, COMMANDING, TRANSITIONS, Event, State, next_state
+from apfd.core.supervisor import ACTIONS, COMMANDING, TRANSITIONS, Event, State, next_state
 
 ALL_OFF = {"land_at_end": True, "resume_after_link_loss": False, "resume_after_pilot": False,
            "resume_after_gps": False}

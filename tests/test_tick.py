@@ -2,11 +2,11 @@
 
 import json
 
-from apfd import tick
-from apfd.apf import ControllerMemory, Target
-from apfd.mission import Mission, Progress
-from apfd.presets import make_params
-from apfd.state import NeighborState, OwnState
+from apfd.core import tick
+from apfd.core.apf import ControllerMemory, Target
+from apfd.core.mission import Mission, Progress
+from apfd.core.presets import make_params
+from apfd.core.state import NeighborState, OwnState
 
 PLAN = Mission((Target(100.0, 0.0, -10.0), Target(100.0, 100.0, -10.0)), arrival_radius_m=1.0)
 

@@ -12,9 +12,9 @@ from typing import Callable
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from apfd import replay, tlog
-from apfd.geo import GeoOrigin
-from apfd.presets import make_params
+from apfd.replay import cli as replay, tlog
+from apfd.core.geo import GeoOrigin
+from apfd.core.presets import make_params
 
 ORIGIN = GeoOrigin(39.4816, -0.3462, 100.0)
 T0 = 1_700_000_000.0

@@ -5,7 +5,7 @@ import asyncio
 import pytest
 from fakeap_fixtures import free_udp_port
 
-from apfd.transport import BeaconTransport
+from apfd.shell.transport import BeaconTransport
 
 
 async def _exchange(address: str, interface: str, n: int = 3) -> list[list[bytes]]:

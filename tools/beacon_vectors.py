@@ -17,7 +17,7 @@ from pathlib import Path
 # Runnable from a checkout without installing the package.
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from apfd.beacon import Beacon, Key, Status, encode  # noqa: E402
+from apfd.core.beacon import Beacon, Key, Status, encode  # noqa: E402
 
 TEST_KEY_ID = 1
 # Published on purpose: a test key, never to be flown.

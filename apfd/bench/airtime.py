@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-PAYLOAD_B = 48  # apfd.beacon.PACKET_SIZE
+PAYLOAD_B = 48  # apfd.core.beacon.PACKET_SIZE
 UDP_B = 8
 IPV4_B = 20
 MAC_HEADER_B = 24

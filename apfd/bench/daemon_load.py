@@ -26,7 +26,7 @@ from typing import Callable
 
 import yaml
 
-from apfd import flightlog
+from apfd.shell import flightlog
 from apfd.bench import procstat
 from apfd.sim.stack import free_udp_port
 

@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from apfd import flightlog
+from apfd.shell import flightlog
 from apfd.bench import procstat
 from apfd.sim import fast, metrics, scenario
 

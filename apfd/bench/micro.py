@@ -15,16 +15,16 @@ import statistics
 import time
 from typing import Callable
 
-from apfd import beacon as bc
-from apfd import tick
-from apfd.apf import ControllerMemory, Target
-from apfd.beacon import Beacon, Key, Keyring, Status
-from apfd.geo import GeoOrigin
-from apfd.mission import Mission, Progress
-from apfd.neighbors import NeighborTable
-from apfd.presets import make_params
-from apfd.state import NeighborState, OwnState
-from apfd.transport import BeaconReceiver
+from apfd.core import beacon as bc
+from apfd.core import tick
+from apfd.core.apf import ControllerMemory, Target
+from apfd.core.beacon import Beacon, Key, Keyring, Status
+from apfd.core.geo import GeoOrigin
+from apfd.core.mission import Mission, Progress
+from apfd.core.neighbors import NeighborTable
+from apfd.core.presets import make_params
+from apfd.core.state import NeighborState, OwnState
+from apfd.shell.transport import BeaconReceiver
 
 TICK_PERIOD_S = 0.1  # the daemon's default apf.rate_hz = 10
 ORIGIN = GeoOrigin(39.4816, -0.3462, 30.0)
@@ -105,7 +105,7 @@ def daemon_tick_work(sizes: tuple[int, ...] = (10, 100), preset: str = "safe", b
                      seed: int = 1, repeats: int = 5) -> dict:
     """What the daemon does per tick besides MAVSDK: the neighbour table's expire and
     snapshot, WGS84 -> NED for every neighbour, ``tick.step``, and the flight-log record
-    (dicts + ``json.dumps``, as :class:`apfd.flightlog.FlightLog` writes it).
+    (dicts + ``json.dumps``, as :class:`apfd.shell.flightlog.FlightLog` writes it).
 
     Ticks are 100 ms apart; before each (untimed) every neighbour's next beacon is filed,
     received 0-0.2 s before the tick, as the receive path would have done meanwhile.

@@ -31,10 +31,10 @@ import socket
 import sys
 import time
 
-from apfd import beacon as bc
-from apfd import keys
-from apfd.beacon import Beacon, Key, Status
-from apfd.geo import GeoOrigin
+from apfd.core import beacon as bc
+from apfd.shell import keys
+from apfd.core.beacon import Beacon, Key, Status
+from apfd.core.geo import GeoOrigin
 
 BROADCAST = "127.255.255.255"
 

@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from apfd.geo import GeoOrigin
+from apfd.core.geo import GeoOrigin
 from apfd.sim import model
 from apfd.sim.model import Mode
 

@@ -7,9 +7,9 @@ Per vehicle, on one simulated clock (no wall clock anywhere):
 * telemetry at 10 Hz: the GPS reading (truth + the vehicle's seeded GPS error,
   :func:`apfd.sim.model.gps_reading`) becomes the daemon's ``OwnState``;
 * beacons at 5 Hz carrying that reading, through each receiver's own
-  :class:`apfd.neighbors.NeighborTable` (age = now - local receive time, expiry, replay
+  :class:`apfd.core.neighbors.NeighborTable` (age = now - local receive time, expiry, replay
   window), with the scenario's loss, delay, duplication and reordering;
-* the control tick at 10 Hz: exactly :func:`apfd.tick.step`, with the inputs the daemon
+* the control tick at 10 Hz: exactly :func:`apfd.core.tick.step`, with the inputs the daemon
   builds (neighbours sorted by sender id, as ``NeighborTable.snapshot`` gives them); its
   command goes to :func:`apfd.sim.model.set_velocity_setpoint`; when the mission is done
   the vehicle is put in LAND and the run ends for it at touchdown (LAND disarms);
@@ -51,16 +51,16 @@ from collections import defaultdict
 from functools import lru_cache
 from typing import Callable, NamedTuple
 
-from apfd import tick
-from apfd.apf import ApfParams, ControllerMemory, Target
+from apfd.core import tick
+from apfd.core.apf import ApfParams, ControllerMemory, Target
 from apfd.config import ApfConfig, BeaconConfig, MissionConfig
-from apfd.mission import Mission, Progress
-from apfd.neighbors import NeighborTable
+from apfd.core.mission import Mission, Progress
+from apfd.core.neighbors import NeighborTable
 from apfd.sim import model
 from apfd.sim.model import Mode
 from apfd.sim.scenario import Scenario, VehicleSpec
 from apfd.sim.tracks import RunResult, Track
-from apfd.state import NeighborState, OwnState
+from apfd.core.state import NeighborState, OwnState
 
 __all__ = ["run", "PHYSICS_HZ", "estimate_time_s", "SimBeacon"]
 
@@ -153,7 +153,7 @@ CUTOFF_SLACK_M = 1.0  # far above float rounding; keeps every comparison on the 
 class _Cutoff:
     """Which neighbours can change one vehicle's command, from its controller parameters.
 
-    In :func:`apfd.apf.compute` a neighbour contributes anything only when it is gated in or
+    In :func:`apfd.core.apf.compute` a neighbour contributes anything only when it is gated in or
     sets the caution flag; every other neighbour adds a "far" diagnostic and nothing else.
     With ``d_true`` the distance from our reported position to the neighbour's *predicted*
     position and ``d = d_true - margin`` (``margin = gps_margin_m + adsb_margin_m``), that

@@ -42,9 +42,9 @@ from typing import Any
 
 import yaml
 
-from apfd.apf import ApfParams
+from apfd.core.apf import ApfParams
 from apfd.config import ConfigError, read_yaml
-from apfd.presets import PRESETS, make_params
+from apfd.core.presets import PRESETS, make_params
 
 __all__ = ["Point", "Faults", "VehicleSpec", "Circle", "Scenario", "load", "from_dict",
            "apply_overrides", "ConfigError"]

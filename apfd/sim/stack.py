@@ -30,7 +30,7 @@ from typing import Any, Callable
 
 import yaml
 
-from apfd.geo import GeoOrigin
+from apfd.core.geo import GeoOrigin
 
 LOOPBACK_BROADCAST = "127.255.255.255"
 TAKEOFF_ALLOWANCE_S = 40.0  # connect + EKF delay + arm + climb to 10 m, before the common start
@@ -318,8 +318,7 @@ def plan_from_scenario(scenario, with_reference: bool = True, base_config: dict 
 
 def _progress_events(flight_logs: list[Path]) -> list[tuple[float, int]]:
     """(unix time, waypoints reached) whenever the daemon's mission index changed."""
-    from apfd import flightlog
-
+    from apfd.shell import flightlog
     events: list[tuple[float, int]] = []
     offset = None
     last = 0

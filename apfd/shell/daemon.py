@@ -7,8 +7,8 @@ A few long-lived tasks under one ``asyncio.TaskGroup``, each owning one thing:
   while the autopilot is still there (an autopilot reboot can be too short for MAVSDK to
   report a disconnect, but it leaves every stream off);
 - ``control``: the fixed-rate tick on the monotonic clock (lateness measured): turns what
-  telemetry shows into events for the table in :mod:`apfd.supervisor` (:meth:`_observe`,
-  the only place that does), reads the neighbour table, runs :func:`apfd.tick.step`, sends
+  telemetry shows into events for the table in :mod:`apfd.core.supervisor` (:meth:`_observe`,
+  the only place that does), reads the neighbour table, runs :func:`apfd.core.tick.step`, sends
   the command while the state says so and logs every input and output;
 - ``beacon_send``: our beacon at ``beacon.rate_hz``; received beacons arrive by callback.
 
@@ -31,19 +31,21 @@ import signal
 import time
 from pathlib import Path
 
-from apfd import beacon as beacon_codec
-from apfd import flightlog, keys, logsetup, sdnotify, tick
-from apfd.apf import ControllerMemory, Target
-from apfd.beacon import Beacon, Status
+from apfd.core import beacon as beacon_codec
+from apfd.shell import flightlog
+from apfd.core import tick
+from apfd.shell import keys, logsetup, sdnotify
+from apfd.core.apf import ControllerMemory, Target
+from apfd.core.beacon import Beacon, Status
 from apfd.config import Config
-from apfd.geo import GeoOrigin
-from apfd.mission import Mission, Progress
-from apfd.neighbors import NeighborTable
-from apfd.state import NeighborState, OwnState, VelocityCommand
-from apfd.supervisor import ACTIONS, COMMANDING, Event, State, next_state
-from apfd.transport import BeaconReceiver, BeaconTransport
-from apfd.vehicle import MavsdkVehicle, Vehicle, VehicleError
-from apfd.watchdog import LoopWatchdog
+from apfd.core.geo import GeoOrigin
+from apfd.core.mission import Mission, Progress
+from apfd.core.neighbors import NeighborTable
+from apfd.core.state import NeighborState, OwnState, VelocityCommand
+from apfd.core.supervisor import ACTIONS, COMMANDING, Event, State, next_state
+from apfd.shell.transport import BeaconReceiver, BeaconTransport
+from apfd.shell.vehicle import MavsdkVehicle, Vehicle, VehicleError
+from apfd.shell.watchdog import LoopWatchdog
 
 log = logsetup.get("apfd.daemon")
 

@@ -3,7 +3,7 @@
 Two kinds of input:
 
 * **apfd flight logs** (``*.jsonl`` from ``log.dir``, ``/var/log/apfd`` on the Pi). Every
-  tick record holds everything :func:`apfd.tick.step` saw, so re-running it with the
+  tick record holds everything :func:`apfd.core.tick.step` saw, so re-running it with the
   recorded parameters must give every recorded command bit for bit (``bit_exact``); the
   first tick where it does not is reported with what differs. With ``--set apf.KEY=VALUE``
   the same inputs are run through other parameters: what apfd *would have commanded*
@@ -11,7 +11,7 @@ Two kinds of input:
   stay the recorded ones while the controller's own memory (rate limit, tie-break sides)
   and mission progress follow the counterfactual commands.
 * **ArduPilot telemetry logs** (``*.tlog``) of vehicles flown without apfd: see
-  :mod:`apfd.tlog`.
+  :mod:`apfd.replay.tlog`.
 
 Several flight logs are either the rotated parts of one run (same file stem, ``.1``, ``.2``
 ... suffixes: concatenated in order) or the runs of several vehicles (one report each).
@@ -37,11 +37,11 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence, TextIO
 
 from apfd import config as config_mod
-from apfd import tick
-from apfd.apf import ApfParams, ControllerMemory, Target
-from apfd.mission import Mission, Progress
-from apfd.presets import make_params
-from apfd.supervisor import COMMANDING
+from apfd.core import tick
+from apfd.core.apf import ApfParams, ControllerMemory, Target
+from apfd.core.mission import Mission, Progress
+from apfd.core.presets import make_params
+from apfd.core.supervisor import COMMANDING
 
 EXIT_OK, EXIT_DIVERGED, EXIT_INPUT = 0, 1, 2
 COMMANDING_STATES = frozenset(s.value for s in COMMANDING)
@@ -192,7 +192,7 @@ def iter_records(run: RunLog, counts: ReadCounts,
                  on_bytes: Callable[[int], None] | None = None) -> Iterator[tuple[dict, Path, int]]:
     """(record, file, line number) for every complete record of the run, parts in order.
 
-    Like :func:`apfd.flightlog.read` (a torn last line or a garbled line is skipped), but
+    Like :func:`apfd.shell.flightlog.read` (a torn last line or a garbled line is skipped), but
     counted, and with where each record came from for the report.
     """
     done = 0
@@ -521,7 +521,7 @@ def _utc(start: dict, t_s: float) -> str | None:
 
 def replay_run(run: RunLog, cf: Counterfactual | None = None, progress: ProgressBar | None = None,
                keep_series: bool = True) -> RunReplay:
-    """Re-run :func:`apfd.tick.step` over every tick of ``run``; with ``cf``, the what-if too.
+    """Re-run :func:`apfd.core.tick.step` over every tick of ``run``; with ``cf``, the what-if too.
 
     Bit-exact check: each tick's recorded input through the recorded parameters must give
     the recorded output record exactly, and where the daemon kept the tick's memory and
@@ -952,8 +952,7 @@ def main(argv: list[str] | None = None) -> int:
         if tlogs and logs:
             raise ReplayError("give either apfd flight logs or .tlog files, not both at once")
         if tlogs:
-            from apfd import tlog
-
+            from apfd.replay import tlog
             return tlog.run_cli(args, tlogs)
         return run_flightlogs(args, logs)
     except ReplayError as exc:

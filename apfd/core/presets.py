@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from apfd.apf import ApfParams
+from apfd.core.apf import ApfParams
 
 PAPER: dict[str, Any] = {}  # ApfParams' defaults are the paper's values with features off
 

@@ -62,7 +62,7 @@ from collections import OrderedDict
 from collections.abc import Mapping
 from types import MappingProxyType
 
-from apfd.beacon import Beacon
+from apfd.core.beacon import Beacon
 
 __all__ = ["Verdict", "NeighborTable", "COUNTER_NAMES"]
 

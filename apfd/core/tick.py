@@ -10,10 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from apfd import apf, mission
-from apfd.apf import ApfParams, ControllerMemory, Diagnostics
-from apfd.mission import Mission, Progress
-from apfd.state import NeighborState, OwnState, VelocityCommand
+from apfd.core import apf, mission
+from apfd.core.apf import ApfParams, ControllerMemory, Diagnostics
+from apfd.core.mission import Mission, Progress
+from apfd.core.state import NeighborState, OwnState, VelocityCommand
 
 
 @dataclass(frozen=True, slots=True)

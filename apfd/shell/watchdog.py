@@ -10,7 +10,7 @@ from __future__ import annotations
 import threading
 import time
 
-from apfd.vehicle import Vehicle
+from apfd.shell.vehicle import Vehicle
 
 
 class LoopWatchdog(threading.Thread):

@@ -17,8 +17,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from apfd import logsetup
-from apfd.state import VelocityCommand
+from apfd.shell import logsetup
+from apfd.core.state import VelocityCommand
 
 log = logsetup.get("apfd.vehicle")
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from apfd.apf import Target
-from apfd.state import OwnState
+from apfd.core.apf import Target
+from apfd.core.state import OwnState
 
 
 @dataclass(frozen=True, slots=True)

@@ -5,7 +5,7 @@ mission altitude. One call is one control tick: values in, values out, no clock,
 
     command = limit(attraction(eq. 1) + limit(sum of gated repulsions (eq. 2, 3), v_max), v_max)
 
-Presets are parameter sets (:mod:`apfd.presets`), not branches: ``paper`` switches every
+Presets are parameter sets (:mod:`apfd.core.presets`), not branches: ``paper`` switches every
 ``safe`` feature off, and each feature is one named function here that a flag enables.
 """
 
@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from apfd.state import NeighborState, OwnState, VelocityCommand
+from apfd.core.state import NeighborState, OwnState, VelocityCommand
 
 # Keeps eq. 3 finite when two positions (almost) coincide. Any real distance gives far less;
 # the sum is limited to v_max right after, so this only removes inf/NaN, not behaviour.
@@ -37,7 +37,7 @@ class ApfParams:
     altitude_gain_1_s: float = 1.0  # vz = gain * altitude error, then bounded
     climb_max_m_s: float = 2.5  # ArduCopter PILOT_SPEED_UP
     descent_max_m_s: float = 1.5  # ArduCopter WPNAV_SPEED_DN
-    # --- safe preset features (all off in `paper`; see apfd.presets) ---
+    # --- safe preset features (all off in `paper`; see apfd.core.presets) ---
     tie_break: bool = False  # 1. give way to the right in near head-on encounters
     tie_break_angle_deg: float = 30.0  # rotate the repulsion this far to the right
     tie_break_front_deg: float = 90.0  # a neighbour within this bearing of our course is "ahead"

@@ -10,7 +10,6 @@ import argparse
 import sys
 
 from apfd import config as config_mod
-
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 SITL_BASE_PORT = 14550  # MAVProxy's first output for `sim_vehicle.py -I 0`
 SITL_MAX_INSTANCE = (65535 - SITL_BASE_PORT) // 10  # 5098: the port must exist
@@ -69,8 +68,7 @@ def start_problems(cfg: config_mod.Config) -> list[str]:
     import tempfile
     from pathlib import Path
 
-    from apfd import keys
-
+    from apfd.shell import keys
     problems = []
     b = cfg.beacon
     try:
@@ -109,6 +107,6 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_CONFIG
         print(f"{cfg.source}: ok")
         return EXIT_OK
-    from apfd import daemon  # imported late: --check must not need MAVSDK
+    from apfd.shell import daemon  # imported late: --check must not need MAVSDK
 
     return daemon.run(cfg)

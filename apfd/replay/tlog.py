@@ -42,11 +42,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from apfd import tick
-from apfd.apf import ApfParams, ControllerMemory, Target
-from apfd.geo import GeoOrigin
-from apfd.mission import Mission, Progress
-from apfd.state import NeighborState, OwnState
+from apfd.core import tick
+from apfd.core.apf import ApfParams, ControllerMemory, Target
+from apfd.core.geo import GeoOrigin
+from apfd.core.mission import Mission, Progress
+from apfd.core.state import NeighborState, OwnState
 
 AIRBORNE_REL_ALT_M = 1.0  # above home: in the air
 GAP_S = 2.0  # no sample for this long: the track has a hole, nothing is interpolated across
@@ -284,7 +284,7 @@ def _neighbor(tr: Track, k: int, t: float) -> NeighborState:
 def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "none", rate_hz: float = 10.0,
                    neighbor_timeout_s: float = NEIGHBOR_TIMEOUT_S, avoid: bool = True,
                    on_progress: Callable[[float, str], None] | None = None) -> dict[int, VehicleReplay]:
-    """Run :func:`apfd.tick.step` for every vehicle at ``rate_hz`` while it is airborne.
+    """Run :func:`apfd.core.tick.step` for every vehicle at ``rate_hz`` while it is airborne.
 
     Each vehicle's controller memory and mission progress are carried from tick to tick, as
     the daemon does while it commands; the positions are the recorded ones (open loop).
@@ -534,10 +534,9 @@ def write_csv(reps: dict[int, VehicleReplay], path: Path) -> None:
 
 
 def run_cli(args: argparse.Namespace, paths: list[str]) -> int:
-    """``apfd-replay FILE.tlog ...`` (called by :func:`apfd.replay.main`)."""
+    """``apfd-replay FILE.tlog ...`` (called by :func:`apfd.replay.cli.main`)."""
     from apfd import config as config_mod
-    from apfd import replay
-
+    from apfd.replay import cli as replay
     sets = list(args.set)
     base = config_mod.ApfConfig()
     cf = replay.counterfactual_params(base.params(), sets)  # the daemon's defaults, then --set

@@ -14,7 +14,7 @@ import os
 import stat
 from pathlib import Path
 
-from apfd.beacon import MIN_SECRET_BYTES, Key, Keyring
+from apfd.core.beacon import MIN_SECRET_BYTES, Key, Keyring
 
 
 class KeyFileError(ValueError):

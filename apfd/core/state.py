@@ -2,7 +2,7 @@
 
 Everything here is a frozen value in the local NED frame about the mission origin
 (north, east, down; metres, seconds). Geodetic coordinates are turned into these by
-:mod:`apfd.geo` at the edges.
+:mod:`apfd.core.geo` at the edges.
 """
 
 from __future__ import annotations

@@ -17,10 +17,10 @@ import ipaddress
 import socket
 from typing import Callable
 
-from apfd import beacon as beacon_codec
-from apfd import logsetup
-from apfd.beacon import BeaconError
-from apfd.neighbors import NeighborTable, Verdict
+from apfd.core import beacon as beacon_codec
+from apfd.shell import logsetup
+from apfd.core.beacon import BeaconError
+from apfd.core.neighbors import NeighborTable, Verdict
 
 log = logsetup.get("apfd.beacon")
 

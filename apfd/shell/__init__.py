@@ -1,0 +1,1 @@
+"""The imperative shell: the daemon, its I/O edges (MAVSDK, UDP, files, systemd) and the `apfd` CLI."""
