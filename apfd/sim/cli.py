@@ -84,7 +84,7 @@ def run_pair(scen: Scenario, seed: int = 0, engine: str = "fast", progress: Prog
         reference = reference_run(engine, scen, seed, progress)
         times = [t.total_time_s for t in reference.tracks.values() if not t.hover]
         if times and all(x is not None for x in times):
-            limit = metrics.DEADLOCK_FACTOR * max(times) + 10.0
+            limit = metrics.DEADLOCK_FACTOR * max(times) + 10.0 + max(v.start_delay_s for v in scen.vehicles)
     progress(f"{scen.name}: {engine} engine, seed {seed}, preset {scen.preset}, {len(scen.vehicles)} vehicles")
     result = _engine_run(engine, scen, seed, progress, limit)
     if with_reference and reference is None:
@@ -237,7 +237,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         bad = any(r["loss_of_separation"] or r["deadlock"] for r in rows)
         return 1 if (args.strict and bad) else 0
 
-    result, reference = run_pair(scen, args.seed, args.engine, progress, not args.no_reference)
+    try:
+        result, reference = run_pair(scen, args.seed, args.engine, progress, not args.no_reference)
+    except ConfigError as exc:  # what the chosen engine cannot fly
+        for line in exc.problems:
+            print(f"apfd-sim: {line}", file=sys.stderr)
+        return 2
     report = evaluate_pair(scen, result, reference, args.overrides)
     label = f"preset {scen.preset}" + (f", {', '.join(args.overrides)}" if args.overrides else "")
     print(f"{scen.name}: {args.engine} engine, seed {args.seed}, {label}; {result.sim_time_s:.1f} s simulated "

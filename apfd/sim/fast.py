@@ -13,9 +13,10 @@ Per vehicle, on one simulated clock (no wall clock anywhere):
   builds (neighbours sorted by sender id, as ``NeighborTable.snapshot`` gives them); its
   command goes to :func:`apfd.sim.model.set_velocity_setpoint`; when the mission is done
   the vehicle is put in LAND and the run ends for it at touchdown (LAND disarms);
-* the flight sequence of a stack run: every vehicle is airborne and hovering at the
-  mission altitude at t = 0 (the common start), beacons and telemetry already flowing for
-  a second before that; t = 0 starts the clock, as in the paper.
+* the flight sequence of a stack run: every vehicle is airborne and hovering at its start
+  altitude at t = 0 (the common start), beacons and telemetry already flowing for a second
+  before that; t = 0 starts the clock, as in the paper. A vehicle with a ``start_delay_s``
+  keeps hovering (its daemon waits, beaconing) until then; its times count from there.
 
 The daemons' timers are not in phase with each other: each vehicle's telemetry, tick and
 beacon instants are offset by a seeded random number of physics steps, as separately
@@ -245,9 +246,10 @@ def _airborne_template(altitude_m: float, params: model.VehicleParams) -> model.
 class _Vehicle:
     __slots__ = ("spec", "id", "params", "plan", "avoid", "hover", "state", "gps", "own", "own_speed",
                  "table", "progress", "memory", "seq", "epoch", "alive", "landing", "cutoff", "track",
-                 "clock_us", "tel_phase", "ctl_phase", "bcn_phase", "samples")
+                 "clock_us", "tel_phase", "ctl_phase", "bcn_phase", "samples", "start_s")
 
-    def __init__(self, spec: VehicleSpec, params: ApfParams, altitude_m: float, vparams: model.VehicleParams,
+    def __init__(self, spec: VehicleSpec, params: ApfParams, altitude_m: float, start_altitude_m: float,
+                 vparams: model.VehicleParams,
                  gps_error_m: float, seed: int, rng: random.Random, clock_offset_s: float, index: int,
                  speed_bound: float, cutoff: bool) -> None:
         self.spec = spec
@@ -257,7 +259,7 @@ class _Vehicle:
         self.hover = spec.hover
         down = -altitude_m
         self.plan = Mission(tuple(Target(w.north, w.east, down) for w in spec.waypoints), ARRIVAL_RADIUS_M)
-        t = _airborne_template(altitude_m, vparams)
+        t = _airborne_template(start_altitude_m, vparams)
         n, e = spec.start.north, spec.start.east
         self.state = dataclasses.replace(t, north_m=t.north_m + n, east_m=t.east_m + e,
                                          home_north_m=t.home_north_m + n, home_east_m=t.home_east_m + e)
@@ -272,8 +274,9 @@ class _Vehicle:
         self.alive = True  # the daemon runs: beacons, ticks (until it has landed and exited)
         self.landing = False
         self.cutoff = _Cutoff(params, speed_bound, cutoff)
+        self.start_s = spec.start_delay_s  # its daemon waits (hovering) until then
         self.track = Track(spec.id, (n, e), tuple((w.north, w.east) for w in spec.waypoints),
-                           spec.avoid, spec.hover)
+                           spec.avoid, spec.hover, t_start_s=spec.start_delay_s)
         # The stack engine alternates the sign of the clock offset by vehicle: so do we.
         self.clock_us = int(round(clock_offset_s * (1 if index % 2 == 0 else -1) * 1e6))
         self.tel_phase = rng.randrange(TEL_STEPS)
@@ -312,8 +315,10 @@ def estimate_time_s(scenario: Scenario) -> float:
         vmax = scenario.params_for(v).v_max
         pts = [v.start, *v.waypoints]
         length = sum(math.hypot(b.north - a.north, b.east - a.east) for a, b in zip(pts, pts[1:]))
+        climb_s = abs(scenario.altitude_for(v) - scenario.start_altitude_for(v)) / 1.0
         # cruise at v_max, 60 s per waypoint for the eq. 1 approach, a slow LAND from altitude
-        worst = max(worst, length / vmax + 60.0 * len(v.waypoints) + scenario.altitude_m / 0.5 + 30.0)
+        worst = max(worst, v.start_delay_s + climb_s + length / vmax + 60.0 * len(v.waypoints)
+                    + scenario.altitude_for(v) / 0.5 + 30.0)
     return worst
 
 
@@ -340,7 +345,8 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
     speed_bound = vehicle_params.WPNAV_SPEED  # the model never flies faster horizontally
     vehicles: list[_Vehicle] = []
     for i, spec in enumerate(scenario.vehicles):
-        v = _Vehicle(spec, scenario.params_for(spec), scenario.altitude_m, vehicle_params, f.gps_error_m, seed,
+        v = _Vehicle(spec, scenario.params_for(spec), scenario.altitude_for(spec), scenario.start_altitude_for(spec),
+                     vehicle_params, f.gps_error_m, seed,
                      rng, f.clock_offset_s, i, speed_bound, cutoff)
         if arrival_radius_m is not None:
             v.plan = dataclasses.replace(v.plan, arrival_radius_m=arrival_radius_m)
@@ -524,7 +530,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
         # 4. control ticks (from the start on; before it the daemons wait, hovering)
         if k >= 0:
             for v in ctl_groups[k % CTL_STEPS]:
-                if v.alive and not v.hover and not v.landing:
+                if v.alive and not v.hover and not v.landing and t >= v.start_s:
                     control(v, t)
         # 5. physics
         t_next = (k + 1) / PHYSICS_HZ

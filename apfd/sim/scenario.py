@@ -14,7 +14,8 @@ The shape (issue 4; every key but ``vehicles`` or ``circle`` optional)::
     vehicles:
       - {id: 0, start: {north: 0, east: 0}, waypoints: [{north: 500, east: 0}]}
       - {id: 1, start: {north: 500, east: 1}, waypoints: [{north: 0, east: 1}],
-         v_max: 10, avoid: true, hover: false}
+         v_max: 10, avoid: true, hover: false,
+         altitude_m: 20, start_altitude_m: 30, start_delay_s: 4}
     # or, instead of `vehicles`, N vehicles on a circle flying to the opposite point:
     circle: {n: 8, radius_m: 200, min_spacing_m: 40, center: {north: 0, east: 0}}
 
@@ -22,6 +23,11 @@ The shape (issue 4; every key but ``vehicles`` or ``circle`` optional)::
 ``hover: true``: the vehicle holds its start position for the whole run and never runs the
 controller (an apfd in passive mode over a hovering autopilot: it beacons, nothing more);
 it has no waypoints and no times.
+``altitude_m`` (per vehicle): its mission altitude, instead of the scenario's ``altitude_m``.
+``start_altitude_m``: where it is airborne at the start (default: its mission altitude), so
+it climbs or descends to the mission altitude while it flies. ``start_delay_s``: it hovers at
+its start (beaconing) this long after the common start before it sets off; its times count
+from its own start.
 
 Errors are :class:`apfd.config.ConfigError`: every problem names the file, the key path,
 the value and what was expected. ``--set key=value`` overrides (value read as YAML) go
@@ -80,6 +86,9 @@ class VehicleSpec:
     v_max: float | None = None  # per-vehicle override of apf.v_max
     avoid: bool = True
     hover: bool = False
+    altitude_m: float | None = None  # mission altitude (None: the scenario's altitude_m)
+    start_altitude_m: float | None = None  # airborne here at the start (None: the mission altitude)
+    start_delay_s: float = 0.0  # hovers at its start this long before setting off
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,6 +153,14 @@ class Scenario:
             over["v_max"] = vehicle.v_max
         return make_params(self.preset, over)
 
+    def altitude_for(self, vehicle: VehicleSpec) -> float:
+        """This vehicle's mission altitude (m above the origin)."""
+        return self.altitude_m if vehicle.altitude_m is None else vehicle.altitude_m
+
+    def start_altitude_for(self, vehicle: VehicleSpec) -> float:
+        """Where this vehicle is airborne at the common start (m above the origin)."""
+        return self.altitude_for(vehicle) if vehicle.start_altitude_m is None else vehicle.start_altitude_m
+
     def vehicle(self, vehicle_id: int) -> VehicleSpec:
         for v in self.vehicles:
             if v.id == vehicle_id:
@@ -162,7 +179,8 @@ class Scenario:
 
 _TOP_KEYS = ("name", "description", "origin", "altitude_m", "apf", "faults", "vehicles", "circle",
              "separation_m", "max_time_s")
-_VEHICLE_KEYS = ("id", "start", "waypoints", "v_max", "avoid", "hover")
+_VEHICLE_KEYS = ("id", "start", "waypoints", "v_max", "avoid", "hover", "altitude_m", "start_altitude_m",
+                 "start_delay_s")
 _FAULT_CHECKS: dict[str, tuple[Any, str]] = {
     "gps_error_m": (lambda v: 0.0 <= v <= 25.0, "a number 0..25 (m)"),
     "beacon_loss": (lambda v: 0.0 <= v < 1.0, "a probability 0 <= p < 1"),
@@ -312,9 +330,15 @@ def _vehicle(p: _Problems, raw: Any, path: str) -> VehicleSpec | None:
                 wps.append(pt)
     v_max = _number(p, m, "v_max", f"{path}.v_max", None, lambda v: 0 < v <= 50, "a number 0 < v <= 50 (m/s)",
                     allow_none=True)
+    alt = _number(p, m, "altitude_m", f"{path}.altitude_m", None, lambda v: 0 < v <= 500,
+                  "a number 0 < h <= 500 (m)", allow_none=True)
+    start_alt = _number(p, m, "start_altitude_m", f"{path}.start_altitude_m", None, lambda v: 0 < v <= 500,
+                        "a number 0 < h <= 500 (m)", allow_none=True)
+    delay = _number(p, m, "start_delay_s", f"{path}.start_delay_s", 0.0, lambda v: 0 <= v <= 3600,
+                    "a number 0..3600 (s)")
     if len(p.items) > before:
         return None
-    return VehicleSpec(vid, start, tuple(wps), v_max, avoid, hover)
+    return VehicleSpec(vid, start, tuple(wps), v_max, avoid, hover, alt, start_alt, delay)
 
 
 def _circle(p: _Problems, raw: Any) -> Circle | None:

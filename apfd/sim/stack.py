@@ -298,6 +298,10 @@ def plan_from_scenario(scenario, with_reference: bool = True, base_config: dict 
     """A StackPlan for a validated :class:`apfd.sim.scenario.Scenario`."""
     vehicles = []
     for v in scenario.vehicles:
+        if v.altitude_m is not None or v.start_altitude_m is not None or v.start_delay_s:
+            from apfd.config import ConfigError
+            raise ConfigError([f"{scenario.source}: vehicle {v.id}: the stack engine does not fly per-vehicle "
+                               "altitude_m, start_altitude_m or start_delay_s yet (use --engine fast)"])
         apf: dict[str, Any] = {"preset": scenario.preset}
         over = scenario.overrides()
         named = {k: over.pop(k) for k in ("v_max", "d0", "ds", "alpha", "time_to_react") if k in over}
