@@ -15,9 +15,9 @@ import pytest
 from fakeap_fixtures import free_udp_port, running_fakeap, start_fakeap, stop_fakeap
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from apfd.sim import fakeap
+from apfd.sim.fakeap import main as fakeap
 from apfd.sim.control import FakeApControl, FakeApControlError
-from apfd.sim.fakeap_autopilot import FakeApConfig, FakeAutopilot
+from apfd.sim.fakeap import FakeApConfig, FakeAutopilot
 from apfd.sim.model import Mode
 
 # ============================================================================================

@@ -19,7 +19,8 @@ from pathlib import Path
 import pytest
 
 from apfd.shell import flightlog
-from apfd.replay import cli as replay
+from apfd.replay import cli, flights, report
+from apfd.replay.progress import ProgressBar
 from apfd.core import tick
 from apfd.core.apf import ControllerMemory, Target
 from apfd.core.mission import Mission, Progress
@@ -48,7 +49,7 @@ def stack_logs(tmp_path_factory) -> list[Path]:
 
 
 def _run(argv: list[str], capsys) -> tuple[int, str, str]:
-    rc = replay.main(argv)
+    rc = cli.main(argv)
     cap = capsys.readouterr()
     return rc, cap.out, cap.err
 
@@ -72,8 +73,8 @@ def test_real_stack_log_replays_bit_exact(stack_logs, tmp_path, capsys):
 
 
 def test_every_replayed_command_equals_the_recorded_one(stack_logs):
-    for run in replay.group_logs(stack_logs):
-        rep = replay.replay_run(run)
+    for run in flights.group_logs(stack_logs):
+        rep = flights.replay_run(run)
         assert rep.ticks == len(rep.series.recorded) > 300
         assert all(a == b for a, b in zip(rep.series.recorded, rep.series.replayed))
         # and what was sent is among them: ticks in the avoiding state carry real commands
@@ -99,13 +100,13 @@ def test_counterfactual_replay_changes_the_commands(stack_logs, tmp_path, capsys
 
 
 def test_counterfactual_alpha_and_preset(stack_logs):
-    (run,) = replay.group_logs(stack_logs[:1])
-    rec = replay.recorded_params(run.start)
-    a = replay.replay_run(run, replay.counterfactual_params(rec, ["apf.alpha=0.08"]))
+    (run,) = flights.group_logs(stack_logs[:1])
+    rec = flights.recorded_params(run.start)
+    a = flights.replay_run(run, flights.counterfactual_params(rec, ["apf.alpha=0.08"]))
     assert a.cf_changed_ticks > 0 and a.cf_max_diff_m_s > 0.1
     # same neighbours gated in (alpha only scales the repulsion), different commands
     assert a.cf_avoiding_ticks == a.rec_avoiding_ticks
-    safe = replay.replay_run(run, replay.counterfactual_params(rec, ["apf.preset=safe"]))
+    safe = flights.replay_run(run, flights.counterfactual_params(rec, ["apf.preset=safe"]))
     assert safe.counterfactual.params.tie_break and safe.cf_changed_ticks > 0
 
 
@@ -127,7 +128,7 @@ def test_altered_recorded_command_is_reported_at_its_tick(stack_logs, tmp_path, 
     bad.write_text("".join(lines))
     out = tmp_path / "d.json"
     rc, text, _ = _run([str(bad), "--json", str(out), "--no-progress"], capsys)
-    assert rc == replay.EXIT_DIVERGED
+    assert rc == cli.EXIT_DIVERGED
     (r,) = json.loads(out.read_text())["runs"]
     d = r["first_divergence"]
     assert r["bit_exact"] is False and r["divergent_ticks"] == 1
@@ -154,8 +155,8 @@ def test_altered_recorded_memory_breaks_the_chain(stack_logs, tmp_path):
     lines[tick_lines[k]] = json.dumps(rec, separators=(",", ":")) + "\n"
     bad = tmp_path / src.name
     bad.write_text("".join(lines))
-    (run,) = replay.group_logs([bad])
-    rep = replay.replay_run(run)
+    (run,) = flights.group_logs([bad])
+    rep = flights.replay_run(run)
     assert not rep.bit_exact and rep.divergent_ticks == 0 and rep.chain_breaks >= 1
     assert rep.first_divergence.tick == k and rep.first_divergence.differs == ["input.memory"]
 
@@ -168,9 +169,9 @@ def test_torn_last_line_replays(stack_logs, tmp_path):
     torn = last_tick + body[len(last_tick): len(last_tick) + 200]  # ... half written (SIGKILL)
     p = tmp_path / src.name
     p.write_bytes(torn)
-    (full,) = replay.group_logs([src])
-    (cut,) = replay.group_logs([p])
-    a, b = replay.replay_run(full), replay.replay_run(cut)
+    (full,) = flights.group_logs([src])
+    (cut,) = flights.group_logs([p])
+    a, b = flights.replay_run(full), flights.replay_run(cut)
     assert b.counts.torn_lines == 1 and a.counts.torn_lines == 0
     assert b.ticks == a.ticks - 1 and b.bit_exact and b.stop is None
 
@@ -183,15 +184,15 @@ def test_rotated_parts_are_one_run(stack_logs, tmp_path, capsys):
     parts = [tmp_path / f"{stem}.jsonl", tmp_path / f"{stem}.1.jsonl", tmp_path / f"{stem}.2.jsonl"]
     for p, chunk in zip(parts, (lines[:cut1], lines[cut1:cut2], lines[cut2:])):
         p.write_text("".join(chunk))
-    runs = replay.group_logs([parts[2], parts[0], parts[1]])  # any order on the command line
+    runs = flights.group_logs([parts[2], parts[0], parts[1]])  # any order on the command line
     assert len(runs) == 1 and [f.path for f in runs[0].files] == parts
-    whole = replay.replay_run(replay.group_logs([src])[0])
-    joined = replay.replay_run(runs[0])
+    whole = flights.replay_run(flights.group_logs([src])[0])
+    joined = flights.replay_run(runs[0])
     assert joined.bit_exact and joined.ticks == whole.ticks
     assert joined.series.recorded == whole.series.recorded
     # A later part without the first file: nothing to take the parameters from.
     rc, _, err = _run([str(parts[1]), "--no-progress"], capsys)
-    assert rc == replay.EXIT_INPUT and f"{stem}.jsonl" in err and "start record" in err
+    assert rc == cli.EXIT_INPUT and f"{stem}.jsonl" in err and "start record" in err
 
 
 def test_plots_and_csv(stack_logs, tmp_path, capsys):
@@ -205,8 +206,8 @@ def test_plots_and_csv(stack_logs, tmp_path, capsys):
     for p in plots.glob("*.png"):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
     rows = csv_path.read_text().splitlines()
-    assert rows[0].split(",") == replay.CSV_COLUMNS
-    ticks = sum(replay.replay_run(r, keep_series=False).ticks for r in replay.group_logs(stack_logs))
+    assert rows[0].split(",") == report.CSV_COLUMNS
+    ticks = sum(flights.replay_run(r, keep_series=False).ticks for r in flights.group_logs(stack_logs))
     assert len(rows) - 1 == ticks
 
 
@@ -251,8 +252,8 @@ def write_synthetic_log(directory: Path, preset: str = "safe", vehicle_id: int =
 
 def test_synthetic_safe_log_is_bit_exact_and_uses_memory(tmp_path):
     p = write_synthetic_log(tmp_path)
-    (run,) = replay.group_logs([p])
-    rep = replay.replay_run(run)
+    (run,) = flights.group_logs([p])
+    rep = flights.replay_run(run)
     assert rep.bit_exact and rep.ticks == 260
     assert rep.rec_avoiding_ticks > 20  # the encounter happened
     recs = [r for r in flightlog.read(p) if r["kind"] == "tick"]
@@ -264,9 +265,9 @@ def test_counterfactual_carries_its_own_memory_forward(tmp_path):
     """The what-if's memory is its own (fed forward where the daemon fed its own forward),
     while own and neighbour states stay as recorded."""
     p = write_synthetic_log(tmp_path)
-    (run,) = replay.group_logs([p])
-    cf = replay.counterfactual_params(replay.recorded_params(run.start), ["apf.overrides.accel_limit_m_s2=0.5"])
-    rep = replay.replay_run(run, cf)
+    (run,) = flights.group_logs([p])
+    cf = flights.counterfactual_params(flights.recorded_params(run.start), ["apf.overrides.accel_limit_m_s2=0.5"])
+    rep = flights.replay_run(run, cf)
     recs = [r for r in flightlog.read(p) if r["kind"] == "tick"]
     memory, progress = ControllerMemory(), Progress()
     expected = []
@@ -287,7 +288,7 @@ def test_several_vehicles_and_restarts_are_separate_runs(tmp_path, capsys):
     a = write_synthetic_log(tmp_path / "a", vehicle_id=1, n_ticks=40)
     b = write_synthetic_log(tmp_path / "b", vehicle_id=2, n_ticks=40)
     c = write_synthetic_log(tmp_path / "c", vehicle_id=1, n_ticks=30, stem="apfd-1-20250101-001000-999")
-    runs = replay.group_logs([c, b, a])
+    runs = flights.group_logs([c, b, a])
     assert [(r.vehicle_id, r.name) for r in runs] == [
         (1, "apfd-1-20250101-000000-4242"), (1, "apfd-1-20250101-001000-999"), (2, "apfd-2-20250101-000000-4242")]
     rc, text, _ = _run([str(a), str(b), str(c), "--no-progress"], capsys)
@@ -308,18 +309,18 @@ def test_several_vehicles_and_restarts_are_separate_runs(tmp_path, capsys):
 def test_bad_set_gives_a_clear_error(tmp_path, capsys, setting, message):
     p = write_synthetic_log(tmp_path, n_ticks=5)
     rc, _, err = _run([str(p), "--set", setting, "--no-progress"], capsys)
-    assert rc == replay.EXIT_INPUT and message in err, err
+    assert rc == cli.EXIT_INPUT and message in err, err
 
 
 def test_preset_switch_keeps_the_flights_explicit_values(tmp_path):
     p = write_synthetic_log(tmp_path, preset="paper", n_ticks=5, time_to_react=20.0, gps_margin_m=2.0)
-    (run,) = replay.group_logs([p])
-    rec = replay.recorded_params(run.start)
-    cf = replay.counterfactual_params(rec, ["apf.preset=safe"])
+    (run,) = flights.group_logs([p])
+    rec = flights.recorded_params(run.start)
+    cf = flights.counterfactual_params(rec, ["apf.preset=safe"])
     assert cf.params.tie_break and cf.params.time_to_react == 20.0 and cf.params.gps_margin_m == 2.0
-    again = replay.counterfactual_params(rec, ["apf.time_to_react=25"])
+    again = flights.counterfactual_params(rec, ["apf.time_to_react=25"])
     assert again.params == dataclasses.replace(rec, time_to_react=25.0)
-    assert replay.counterfactual_params(rec, []).params == rec  # the rebuild is exact
+    assert flights.counterfactual_params(rec, []).params == rec  # the rebuild is exact
 
 
 def test_json_shape(tmp_path, capsys):
@@ -340,14 +341,14 @@ def test_json_shape(tmp_path, capsys):
 def test_diff_paths_names_what_differs():
     a = {"command": [1.0, 2.0, 3.0], "diag": {"neighbors": [{"distance_m": math.nan, "gated_in": False}]}}
     b = {"command": [1.0, 2.0, 3.0], "diag": {"neighbors": [{"distance_m": math.nan, "gated_in": True}]}}
-    assert replay.diff_paths(a, a) == []  # NaN equals NaN here
-    assert replay.diff_paths(a, b) == ["diag.neighbors[0].gated_in"]
-    assert replay.diff_paths({"x": [1, 2]}, {"x": [1, 2, 3]}) == ["x"]
+    assert flights.diff_paths(a, a) == []  # NaN equals NaN here
+    assert flights.diff_paths(a, b) == ["diag.neighbors[0].gated_in"]
+    assert flights.diff_paths({"x": [1, 2]}, {"x": [1, 2, 3]}) == ["x"]
 
 
 def test_progress_bar_on_a_non_tty_prints_deciles():
     s = io.StringIO()
-    bar = replay.ProgressBar(s, enabled=True)
+    bar = ProgressBar(s, enabled=True)
     for i in range(101):
         bar.update(i, 100, "replaying x")
     bar.close()

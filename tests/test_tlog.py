@@ -12,7 +12,7 @@ from typing import Callable
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from apfd.replay import cli as replay, tlog
+from apfd.replay import cli, tlog
 from apfd.core.geo import GeoOrigin
 from apfd.core.presets import make_params
 
@@ -160,7 +160,7 @@ def test_cli_table_json_plots(tmp_path, head_on, capsys):
     out = tmp_path / "t.json"
     plots = tmp_path / "plots"
     csv_path = tmp_path / "t.csv"
-    rc = replay.main([str(head_on), "--set", "apf.preset=paper", "--json", str(out), "--plot", str(plots),
+    rc = cli.main([str(head_on), "--set", "apf.preset=paper", "--json", str(out), "--plot", str(plots),
                       "--csv", str(csv_path), "--no-progress"])
     text = capsys.readouterr().out
     assert rc == 0
@@ -177,12 +177,12 @@ def test_cli_table_json_plots(tmp_path, head_on, capsys):
 
 def test_cli_errors(tmp_path, capsys):
     single = write_tlog(tmp_path / "one.tlog", {1: v1}, duration_s=2.0)
-    assert replay.main([str(single), "--no-progress"]) == replay.EXIT_INPUT
+    assert cli.main([str(single), "--no-progress"]) == cli.EXIT_INPUT
     assert "only one vehicle" in capsys.readouterr().err
-    assert replay.main([str(tmp_path / "missing.tlog")]) == replay.EXIT_INPUT
+    assert cli.main([str(tmp_path / "missing.tlog")]) == cli.EXIT_INPUT
     assert "no such file" in capsys.readouterr().err
-    assert replay.main([str(single), "--set", "apf.alpha=-1"]) == replay.EXIT_INPUT
+    assert cli.main([str(single), "--set", "apf.alpha=-1"]) == cli.EXIT_INPUT
     assert "apf.alpha = -1: expected a number > 0" in capsys.readouterr().err
     (tmp_path / "x.jsonl").write_text("")
-    assert replay.main([str(single), str(tmp_path / "x.jsonl")]) == replay.EXIT_INPUT
+    assert cli.main([str(single), str(tmp_path / "x.jsonl")]) == cli.EXIT_INPUT
     assert "not both" in capsys.readouterr().err

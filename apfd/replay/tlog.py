@@ -32,7 +32,6 @@ clock difference times the speed.
 
 from __future__ import annotations
 
-import argparse
 import bisect
 import dataclasses
 import math
@@ -355,7 +354,7 @@ def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "n
 
 
 # --------------------------------------------------------------------------------------
-# Report, plots, command
+# Summary (the JSON form; tables and plots: apfd.replay.report, apfd.replay.plots)
 
 def _r(x: Any, nd: int = 3) -> Any:
     if isinstance(x, float):
@@ -402,106 +401,6 @@ def summary(paths: Sequence[str | Path], tracks: dict[int, Track], origin: GeoOr
     }
 
 
-def format_summary(doc: dict[str, Any]) -> str:
-    def f(x: Any, nd: int = 2) -> str:
-        return "-" if x is None else f"{x:.{nd}f}"
-
-    lines = [f"apfd-replay: {len(doc['vehicles'])} vehicles from {len(doc['files'])} tlog(s), start "
-             f"{doc['start_utc']}; apfd preset {doc['params']['preset']}, target {doc['target']}"
-             + (f", {' '.join(doc['set'])}" if doc["set"] else "")]
-    lines.append(f"{'sysid':>5} {'samples':>7} {'airborne_s':>14} {'max_v':>6} {'ticks':>6} "
-                 f"{'avoiding_s':>10} {'first_at_s':>10} {'max_cmd':>7}")
-    for v in doc["vehicles"]:
-        a = v["apfd"]
-        air = f"{f(v['airborne_from_s'], 0)}-{f(v['airborne_to_s'], 0)}"
-        lines.append(f"{v['sysid']:>5} {v['samples']:>7} {air:>14} {f(v['max_speed_m_s'], 1):>6} {a['ticks']:>6} "
-                     f"{f(a['avoiding_s'], 1):>10} {f(a['first_avoiding_t_s'], 1):>10} "
-                     f"{f(a['max_command_m_s'], 1):>7}")
-        for iv in a["avoiding_intervals"][:8]:
-            lines.append(f"      avoiding t+{f(iv['from_s'], 1)}-{f(iv['to_s'], 1)} s from {iv['neighbors']}, "
-                         f"closest {f(iv['closest_m'], 1)} m")
-        if len(a["avoiding_intervals"]) > 8:
-            lines.append(f"      ... {len(a['avoiding_intervals']) - 8} more")
-    lines.append("pairs (both airborne):")
-    for p in doc["pairs"]:
-        lines.append(f"  {p['a']:>3} - {p['b']:<3} min 3-D {f(p['min_distance_m'])} m at t+{f(p['t_min_s'], 1)} s, "
-                     f"horizontal {f(p['min_horizontal_m'])} m")
-    lines.append(f"min separation {f(doc['min_separation_m'])} m")
-    return "\n".join(lines)
-
-
-def plot(g: Grid, tracks: dict[int, Track], reps: dict[int, VehicleReplay], out_dir: Path) -> list[Path]:
-    """tlog-trajectory.png, tlog-speed.png, tlog-distance.png."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t0 = g.t_s[0]
-    paths = []
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
-    for k, (sid, tr) in enumerate(sorted(tracks.items())):
-        ned = np.asarray(tr.ned)
-        ax.plot(ned[:, 1], ned[:, 0], lw=1.3, color=f"C{k}", label=f"sysid {sid}")
-        ax.plot(ned[0, 1], ned[0, 0], "o", color=f"C{k}")
-        vr = reps[sid]
-        av = [i for i, a in enumerate(vr.avoiding) if a]
-        if av:
-            at = [vr.t_rel_s[i] + t0 for i in av]
-            ax.plot(np.interp(at, tr.t_s, ned[:, 1]), np.interp(at, tr.t_s, ned[:, 0]), ".", ms=2,
-                    color="tab:red")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.set_title("tlog trajectories (o first sample; red: apfd would have been avoiding)", fontsize=9)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    paths.append(out_dir / "tlog-trajectory.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(7.0, 3.6))
-    for k, (sid, tr) in enumerate(sorted(tracks.items())):
-        ax.plot(np.asarray(tr.t_s) - t0, [math.hypot(v[0], v[1]) for v in tr.vel], lw=1.2, color=f"C{k}",
-                label=f"sysid {sid} measured")
-        vr = reps[sid]
-        if vr.ticks:
-            ax.plot(vr.t_rel_s, [math.hypot(c[0], c[1]) for c in vr.command], lw=0.9, ls=":", color=f"C{k}",
-                    label=f"sysid {sid} apfd command")
-    ax.set_xlabel("time since first sample (s)")
-    ax.set_ylabel("horizontal speed (m/s)")
-    ax.grid(True, alpha=0.3)
-    ax.set_title("speed vs time (dotted: what apfd would have commanded)", fontsize=9)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(out_dir / "tlog-speed.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(7.0, 3.6))
-    for i in range(len(g.ids)):
-        for j in range(i + 1, len(g.ids)):
-            ax.plot(g.t_s - t0, pair_series(g, i, j), lw=1.2, label=f"{g.ids[i]} - {g.ids[j]}")
-    for k, (sid, vr) in enumerate(sorted(reps.items())):
-        for a, b, _, _ in vr.intervals:
-            ax.axvspan(a, b, ymin=0.02 * k, ymax=0.02 * k + 0.04, color=f"C{k}", alpha=0.6, lw=0)
-    ax.axhline(15.0, color="red", ls="--", lw=1.0, label="separation 15 m")
-    ax.set_xlabel("time since first sample (s)")
-    ax.set_ylabel("3-D distance (m)")
-    ax.set_ylim(bottom=0)
-    ax.grid(True, alpha=0.3)
-    ax.set_title("distance between each pair (bars: when apfd on each vehicle would have been avoiding)",
-                 fontsize=9)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    paths.append(out_dir / "tlog-distance.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
-    return paths
-
 
 def analyse(paths: Sequence[str | Path], params: ApfParams, sets: Sequence[str] = (), target: str = "none",
             rate_hz: float = 10.0, avoid: bool = True, on_progress: Callable[[float, str], None] | None = None):
@@ -519,44 +418,3 @@ def analyse(paths: Sequence[str | Path], params: ApfParams, sets: Sequence[str] 
     prs = pairs(g, float(g.t_s[0]))
     reps = counterfactual(tracks, params, target, rate_hz, avoid=avoid, on_progress=on_progress)
     return summary(paths, tracks, origin, prs, reps, params, sets, target, rate_hz), tracks, g, reps
-
-
-def write_csv(reps: dict[int, VehicleReplay], path: Path) -> None:
-    import csv
-
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f)
-        w.writerow(["sysid", "t_rel_s", "cmd_n", "cmd_e", "cmd_d", "avoiding", "nearest_id", "nearest_m"])
-        for sid, vr in sorted(reps.items()):
-            for t, c, a, (nid, d) in zip(vr.t_rel_s, vr.command, vr.avoiding, vr.nearest):
-                w.writerow([sid, repr(t), *map(repr, c), int(a), "" if nid is None else nid,
-                            "" if not math.isfinite(d) else repr(d)])
-
-
-def run_cli(args: argparse.Namespace, paths: list[str]) -> int:
-    """``apfd-replay FILE.tlog ...`` (called by :func:`apfd.replay.cli.main`)."""
-    from apfd import config as config_mod
-    from apfd.replay import cli as replay
-    sets = list(args.set)
-    base = config_mod.ApfConfig()
-    cf = replay.counterfactual_params(base.params(), sets)  # the daemon's defaults, then --set
-    size = sum(Path(p).stat().st_size for p in paths if Path(p).is_file())
-    bar = replay._progress_for(args, size)
-    try:
-        doc, tracks, g, reps = analyse(paths, cf.params, sets, args.target, args.rate_hz, cf.avoid,
-                                       on_progress=lambda frac, label: bar.update(frac, 1.0, label))
-    except TlogError as exc:
-        raise replay.ReplayError(str(exc)) from None
-    finally:
-        bar.close()
-    say = replay._say(args)
-    say(format_summary(doc))
-    if args.plot:
-        written = plot(g, tracks, reps, Path(args.plot))
-        doc["plots"] = [str(p) for p in written]
-        say(f"plots: {', '.join(str(p) for p in written)}")
-    if args.csv:
-        write_csv(reps, Path(args.csv))
-    if args.json:
-        replay._write_json(doc, args.json)
-    return replay.EXIT_OK
