@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 from daemon_harness import running_daemon
 
-from apfd.shell.sdnotify import NotifyListener, NotifyMessage
+from notify_listener import NotifyListener, NotifyMessage
 
 WATCHDOG_S = 2.0  # WatchdogSec=2, as in systemd/apfd.service
 STALL_S = 3.0  # what the daemon's test hook blocks for

@@ -5,7 +5,7 @@ import random
 from apfd.core import beacon as bc
 from apfd.core.beacon import Beacon, Key, Keyring, Status
 from apfd.core.neighbors import NeighborTable
-from apfd.shell.transport import BeaconReceiver
+from apfd.core.receive import BeaconReceiver
 
 KEY = Keyring(Key(2, b"k" * 32), Key(1, b"o" * 32))
 
@@ -80,3 +80,14 @@ def test_own_beacon_looping_back_is_ignored_quietly():
     rx = receiver(own_id=7)
     assert rx.handle(good(sender=7), 0.0) == "own_id"
     assert "own_id" not in rx.counters  # expected traffic, not a drop
+
+
+def test_drops_are_reported_at_most_once_per_reason_per_window():
+    reports = []
+    rx = BeaconReceiver(KEY, NeighborTable(1, timeout_s=3.0), report=lambda *r: reports.append(r))
+    for i in range(1000):  # a flood of junk over 20 s
+        rx.handle(b"junk", i * 0.02)
+    rx.handle(good(seq=1, key=None), 20.0)
+    assert rx.counters["bad_length"] == 1000
+    assert [r[0] for r in reports] == ["bad_length", "bad_length", "bad_unauthenticated"]
+    assert reports[1][1] == 501 and reports[0][2] == 4  # the running total, the datagram size

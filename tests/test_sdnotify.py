@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from apfd.shell.sdnotify import NotifyListener, Notifier, WatchdogGate
+from apfd.shell.sdnotify import Notifier
+from notify_listener import NotifyListener
 
 WAIT_S = 2.0  # bound on every receive; messages on a local socket arrive at once
 
@@ -190,87 +191,3 @@ def test_child_process_notifies_with_its_own_pid(listener: NotifyListener) -> No
 def test_listener_rejects_bad_address() -> None:
     with pytest.raises(ValueError, match="absolute path"):
         NotifyListener("notify.sock")
-
-
-# --- WatchdogGate ----------------------------------------------------------------------
-
-PERIOD_S = 0.1
-
-
-def _gate() -> WatchdogGate:
-    return WatchdogGate(max_lateness_s=0.5, max_tick_age_s=0.3, window=3, min_ping_interval_s=0.5)
-
-
-def _run(gate: WatchdogGate, lateness_s: list[float], start_s: float = 0.0) -> list[bool]:
-    return [gate.tick(start_s + i * PERIOD_S, late) for i, late in enumerate(lateness_s)]
-
-
-def test_gate_pings_on_time_ticks_spaced() -> None:
-    gate = _gate()
-    pings = _run(gate, [0.01] * 30)
-    # Not before the window is full, then at most once per 0.5 s.
-    assert pings[:2] == [False, False]
-    assert pings[2] is True
-    ping_times = [i * PERIOD_S for i, p in enumerate(pings) if p]
-    assert len(ping_times) >= 5
-    assert all(b - a >= 0.5 - 1e-9 for a, b in zip(ping_times, ping_times[1:]))
-
-
-def test_gate_stops_on_high_lateness_and_recovers() -> None:
-    gate = _gate()
-    _run(gate, [0.0] * 10)
-    start = 10 * PERIOD_S
-    late = _run(gate, [0.0, 0.8, 0.0, 0.0], start_s=start)
-    assert late == [False, False, False, False]  # one late tick spoils the next window
-    assert not gate.on_time(start + 3 * PERIOD_S)
-    recovered = _run(gate, [0.0] * 10, start_s=start + 4 * PERIOD_S)
-    assert any(recovered)
-
-
-def test_gate_chronically_late_loop_never_pings() -> None:
-    gate = _gate()
-    assert not any(_run(gate, [0.6] * 50))
-
-
-def test_gate_stops_when_ticks_stop() -> None:
-    gate = _gate()
-    _run(gate, [0.0] * 10)
-    last_tick_s = 9 * PERIOD_S
-    assert gate.on_time(last_tick_s + 0.2)
-    # A separate task asking later: the loop has stopped ticking.
-    assert not gate.on_time(last_tick_s + 0.31)
-    assert not gate.should_ping(last_tick_s + 5.0)
-
-
-def test_gate_nan_lateness_is_late() -> None:
-    gate = _gate()
-    assert not any(_run(gate, [0.0, math.nan, 0.0]))
-
-
-def test_gate_for_loop_defaults() -> None:
-    gate = WatchdogGate.for_loop(rate_hz=10, watchdog_s=2.0)
-    assert gate.max_lateness_s == pytest.approx(0.5)
-    assert gate.max_tick_age_s == pytest.approx(0.3)
-    assert gate.min_ping_interval_s == pytest.approx(0.5)
-    # At least two pings per watchdog interval, which systemd needs.
-    pings = _run(gate, [0.0] * 40)
-    assert sum(pings) >= 2 * (40 * PERIOD_S / 2.0)
-    assert WatchdogGate.for_loop(rate_hz=10, watchdog_s=None).min_ping_interval_s == 1.0
-
-
-@pytest.mark.parametrize(
-    "kwargs",
-    [
-        {"max_lateness_s": -1.0, "max_tick_age_s": 1.0},
-        {"max_lateness_s": 1.0, "max_tick_age_s": math.inf},
-        {"max_lateness_s": 1.0, "max_tick_age_s": 1.0, "window": 0},
-    ],
-)
-def test_gate_rejects_bad_parameters(kwargs: dict) -> None:
-    with pytest.raises(ValueError):
-        WatchdogGate(**kwargs)
-
-
-def test_gate_for_loop_rejects_bad_rate() -> None:
-    with pytest.raises(ValueError, match="rate_hz"):
-        WatchdogGate.for_loop(rate_hz=0, watchdog_s=2.0)

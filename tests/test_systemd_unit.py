@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from apfd.shell.sdnotify import WatchdogGate
+from apfd.core.liveness import WatchdogGate
 
 ROOT = Path(__file__).resolve().parent.parent
 UNIT = ROOT / "systemd" / "apfd.service"

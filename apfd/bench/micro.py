@@ -24,7 +24,7 @@ from apfd.core.mission import Mission, Progress
 from apfd.core.neighbors import NeighborTable
 from apfd.core.presets import make_params
 from apfd.core.state import NeighborState, OwnState
-from apfd.shell.transport import BeaconReceiver
+from apfd.core.receive import BeaconReceiver
 
 TICK_PERIOD_S = 0.1  # the daemon's default apf.rate_hz = 10
 ORIGIN = GeoOrigin(39.4816, -0.3462, 30.0)

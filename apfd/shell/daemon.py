@@ -43,7 +43,9 @@ from apfd.core.mission import Mission, Progress
 from apfd.core.neighbors import NeighborTable
 from apfd.core.state import NeighborState, OwnState, VelocityCommand
 from apfd.core.supervisor import ACTIONS, COMMANDING, Event, State, next_state
-from apfd.shell.transport import BeaconReceiver, BeaconTransport
+from apfd.core.liveness import WatchdogGate
+from apfd.core.receive import BeaconReceiver
+from apfd.shell.transport import BeaconTransport, log_drop
 from apfd.shell.vehicle import MavsdkVehicle, Vehicle, VehicleError
 from apfd.shell.watchdog import LoopWatchdog
 
@@ -107,7 +109,7 @@ class Daemon:
         self.transport: BeaconTransport | None = None
         self.flight_log: flightlog.FlightLog | None = None
         self.notifier = sdnotify.Notifier.from_env()
-        self.gate = sdnotify.WatchdogGate.for_loop(cfg.apf.rate_hz, self.notifier.watchdog_interval_s())
+        self.gate = WatchdogGate.for_loop(cfg.apf.rate_hz, self.notifier.watchdog_interval_s())
         self.watchdog = LoopWatchdog(self.vehicle, cfg.safety.watchdog_s)
         self.origin: GeoOrigin | None = None
         self.plan: Mission | None = None
@@ -158,7 +160,7 @@ class Daemon:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         self.flight_log = flightlog.FlightLog(log_dir, f"apfd-{cfg.vehicle.id}-{stamp}-{os.getpid()}",
                                               cfg.log.max_bytes, cfg.log.keep_files, cfg.log.fsync_interval_s)
-        self.receiver = BeaconReceiver(self.keyring, self.table)
+        self.receiver = BeaconReceiver(self.keyring, self.table, report=log_drop)
         if self.keyring is None:
             msg = ("beacons are NOT authenticated (no beacon.key_file): anyone on the network can "
                    "inject positions. Acceptable only for a demo or SITL on loopback.")

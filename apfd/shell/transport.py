@@ -1,4 +1,4 @@
-"""The beacon edge: UDP sockets (broadcast or multicast) and the receive path.
+"""The beacon edge: UDP sockets (broadcast or multicast), sending and draining them.
 
 Where to send (see README, "Beacons"):
 - one machine (demo, tests, SITL): broadcast to ``127.255.255.255``; every daemon binds the
@@ -6,8 +6,8 @@ Where to send (see README, "Beacons"):
 - a LAN of drones: a multicast group (e.g. ``239.255.47.80``, joined on the Wi-Fi interface's
   address) or the subnet's broadcast address. Never ``255.255.255.255`` from a test.
 
-:class:`BeaconReceiver` is the whole receive path minus the socket (decode, authenticate,
-replay check, neighbour table), so the fuzz and flood tests drive exactly what the daemon runs.
+:class:`apfd.core.receive.BeaconReceiver` (pure) is the receive path behind the socket; its
+drop reports come here (:func:`log_drop`).
 """
 
 from __future__ import annotations
@@ -17,50 +17,14 @@ import ipaddress
 import socket
 from typing import Callable
 
-from apfd.core import beacon as beacon_codec
 from apfd.shell import logsetup
-from apfd.core.beacon import BeaconError
-from apfd.core.neighbors import NeighborTable, Verdict
 
 log = logsetup.get("apfd.beacon")
 
-LOG_EVERY_S = 10.0  # one event per drop reason per this long: a flood must not flood the log
 
-
-class BeaconReceiver:
-    """Decode, verify and file one datagram. Time is an argument; nothing here blocks."""
-
-    def __init__(self, key: beacon_codec.KeyArg, table: NeighborTable) -> None:
-        self.key = key
-        self.table = table
-        self.counters: dict[str, int] = {"datagrams": 0}
-        self._last_logged: dict[str, float] = {}
-
-    def handle(self, data: bytes, rx_time_s: float, rx_clock_us: int | None = None) -> str:
-        """File one datagram; returns ``accepted`` or the reason it was dropped.
-
-        ``rx_clock_us``: our reading of the senders' timestamp clock (wall time, in µs), for
-        the table's freshness window; needed only when the table has one.
-        """
-        self.counters["datagrams"] += 1
-        try:
-            decoded = beacon_codec.decode(data, self.key)
-        except BeaconError as exc:
-            # Counter names: bad_<codec reason> (bad_length, bad_unknown_key, bad_tag, ...).
-            reason = exc.reason if exc.reason.startswith("bad_") else f"bad_{exc.reason}"
-        else:
-            verdict = self.table.offer(decoded, rx_time_s, rx_clock_us=rx_clock_us)
-            if verdict is Verdict.ACCEPTED:
-                return "accepted"
-            reason = verdict.value
-            if verdict is Verdict.OWN_ID:
-                return reason  # our own broadcast looping back: expected, not an error
-        self.counters[reason] = self.counters.get(reason, 0) + 1
-        last = self._last_logged.get(reason)
-        if last is None or rx_time_s - last >= LOG_EVERY_S:
-            self._last_logged[reason] = rx_time_s
-            log.warning("beacon_dropped", reason=reason, total=self.counters[reason], size=len(data))
-        return reason
+def log_drop(reason: str, total: int, size: int) -> None:
+    """The receive path's drop report (:class:`apfd.core.receive.BeaconReceiver`), as a log event."""
+    log.warning("beacon_dropped", reason=reason, total=total, size=size)
 
 
 def _is_multicast(address: str) -> bool:

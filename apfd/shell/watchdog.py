@@ -2,31 +2,34 @@
 
 MAVSDK re-sends the last velocity setpoint from its own thread forever, even while the
 asyncio loop is stuck; a hung loop would keep the vehicle flying its last velocity until
-the process dies. This thread does not depend on the loop.
+the process dies. This thread does not depend on the loop. When to fire is decided by
+:class:`apfd.core.liveness.StallDetector`.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from typing import Callable
 
+from apfd.core.liveness import StallDetector
 from apfd.shell.vehicle import Vehicle
 
 
 class LoopWatchdog(threading.Thread):
     """Ends the setpoint stream if the event loop has not ticked for ``timeout_s``.
 
-    Checks every ``poll_s`` and fires once the loop has been silent for ``timeout_s -
-    poll_s``, so the stream is stopped at most ``timeout_s`` after the loop's last sign of
-    life. Armed only while we stream setpoints.
+    Checks every ``poll_s`` (:meth:`check`); armed only while we stream setpoints.
+    ``clock`` is the monotonic clock (a fake one in unit tests).
     """
 
-    def __init__(self, vehicle: Vehicle, timeout_s: float, poll_s: float = 0.05) -> None:
+    def __init__(self, vehicle: Vehicle, timeout_s: float, poll_s: float = 0.05,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__(name="apfd-watchdog", daemon=True)
         self.vehicle = vehicle
-        self.timeout_s = timeout_s
-        self.poll_s = min(poll_s, timeout_s / 2)
-        self.alive_s = time.monotonic()
+        self.detector = StallDetector(timeout_s, poll_s)
+        self.clock = clock
+        self.alive_s = clock()
         self.armed = False  # only while we stream setpoints
         self.fired = 0  # fires not yet handled by the loop
         self.fired_total = 0
@@ -34,22 +37,27 @@ class LoopWatchdog(threading.Thread):
         self._stop_event = threading.Event()
 
     def feed(self, commanding: bool) -> None:
-        self.alive_s = time.monotonic()
+        self.alive_s = self.clock()
         self.armed = commanding
 
+    def check(self) -> bool:
+        """One check: end the stream if the loop has been silent too long. True if it fired."""
+        silence_s = self.clock() - self.alive_s
+        if not self.detector.fires(silence_s, self.armed):
+            return False
+        self.armed = False
+        try:
+            self.vehicle.stop_stream_now()
+        except Exception:  # nothing may kill the watchdog itself
+            pass
+        self.last_silence_s = silence_s
+        self.fired += 1
+        self.fired_total += 1
+        return True
+
     def run(self) -> None:
-        limit_s = self.timeout_s - self.poll_s
-        while not self._stop_event.wait(self.poll_s):
-            silence_s = time.monotonic() - self.alive_s
-            if self.armed and silence_s > limit_s:
-                self.armed = False
-                try:
-                    self.vehicle.stop_stream_now()
-                except Exception:  # nothing may kill the watchdog itself
-                    pass
-                self.last_silence_s = silence_s
-                self.fired += 1
-                self.fired_total += 1
+        while not self._stop_event.wait(self.detector.poll_s):
+            self.check()
 
     def stop(self) -> None:
         self._stop_event.set()
