@@ -68,38 +68,38 @@ def test_interaction_starts_at_150m_for_ttr_15_and_10ms():
 def test_paper_never_avoids_a_hovering_neighbour():
     out = compute(own_at(vn=10), [nb(1, 5.0, 0.0)], Target(500, 0, -10), PAPER)
     assert not out.diagnostics.neighbors[0].gated_in
-    assert out.command.north_m_s == pytest.approx(10.0)
+    assert out.command.vn_m_s == pytest.approx(10.0)
 
 
 def test_repulsion_points_away_and_sum_limited_to_vmax():
     out = compute(own_at(), [nb(1, 10.0, 0, vn=-10)], None, PAPER)
     assert out.diagnostics.repulsion_sum[0] == pytest.approx(-10.0)
     assert out.diagnostics.repulsion_clipped
-    assert out.command.north_m_s == pytest.approx(-10.0)
+    assert out.command.vn_m_s == pytest.approx(-10.0)
 
 
 def test_total_limited_to_vmax_and_reported():
     # Attraction east 10, repulsion south 10 -> sum 14.1, limited to 10.
     out = compute(own_at(), [nb(1, 25.0, 0, vn=-10)], Target(0, 500, -10), PAPER)
     c = out.command
-    assert math.hypot(c.north_m_s, c.east_m_s) == pytest.approx(10.0)
+    assert math.hypot(c.vn_m_s, c.ve_m_s) == pytest.approx(10.0)
     assert out.diagnostics.command_clipped
-    assert c.east_m_s == pytest.approx(c.north_m_s * -1)
+    assert c.ve_m_s == pytest.approx(c.vn_m_s * -1)
 
 
 def test_symmetric_head_on_stands_off_at_25m():
     # The paper's stand-off: at 25 m repulsion equals attraction, straight along the line.
     out = compute(own_at(vn=0), [nb(1, 25.0, 0.0, vn=-10)], Target(500, 0, -10), PAPER)
-    assert out.command.north_m_s == pytest.approx(0.0, abs=1e-9)
-    assert out.command.east_m_s == pytest.approx(0.0, abs=1e-9)
+    assert out.command.vn_m_s == pytest.approx(0.0, abs=1e-9)
+    assert out.command.ve_m_s == pytest.approx(0.0, abs=1e-9)
 
 
 def test_coincident_positions_give_a_finite_defined_command():
     for target in (Target(100, 0, -10), Target(0, 0, -10), None):
         out = compute(own_at(), [nb(1, 0.0, 0.0, vn=5)], target, PAPER, own_id=3)
         c = out.command
-        assert all(math.isfinite(v) for v in (c.north_m_s, c.east_m_s, c.down_m_s))
-        assert math.hypot(c.north_m_s, c.east_m_s) <= PAPER.v_max + 1e-9
+        assert all(math.isfinite(v) for v in (c.vn_m_s, c.ve_m_s, c.vd_m_s))
+        assert math.hypot(c.vn_m_s, c.ve_m_s) <= PAPER.v_max + 1e-9
     # With a course, the escape is to the right of it.
     out = compute(own_at(), [nb(1, 0.0, 0.0, vn=5)], Target(100, 0, -10), PAPER)
     assert out.diagnostics.repulsion_sum[1] > 0
@@ -109,9 +109,9 @@ def test_vertical_term_holds_altitude_and_is_bounded():
     low = compute(own_at(d=-2.0), [], Target(100, 0, -10), PAPER).command
     high = compute(own_at(d=-40.0), [], Target(100, 0, -10), PAPER).command
     level = compute(own_at(d=-10.0), [], Target(100, 0, -10), PAPER).command
-    assert low.down_m_s == pytest.approx(-PAPER.climb_max_m_s)
-    assert high.down_m_s == pytest.approx(PAPER.descent_max_m_s)
-    assert level.down_m_s == 0.0
+    assert low.vd_m_s == pytest.approx(-PAPER.climb_max_m_s)
+    assert high.vd_m_s == pytest.approx(PAPER.descent_max_m_s)
+    assert level.vd_m_s == 0.0
 
 
 def test_target_reached_gives_zero_attraction():
@@ -139,8 +139,8 @@ neighbours = st.lists(st.builds(nb, st.integers(1, 50), coord, coord, speed, spe
 def test_command_is_finite_and_within_vmax(n, e, vn, ve, nbs, target, params):
     out = compute(own_at(n, e, vn=vn, ve=ve), nbs, target, params, now_s=1.0)
     c = out.command
-    assert all(math.isfinite(v) for v in (c.north_m_s, c.east_m_s, c.down_m_s))
-    assert math.hypot(c.north_m_s, c.east_m_s) <= params.v_max * (1 + 1e-9)
+    assert all(math.isfinite(v) for v in (c.vn_m_s, c.ve_m_s, c.vd_m_s))
+    assert math.hypot(c.vn_m_s, c.ve_m_s) <= params.v_max * (1 + 1e-9)
 
 
 @settings(max_examples=300, deadline=None)

@@ -226,7 +226,7 @@ def test_close_neighbour_killed_makes_the_safe_preset_slow_down_beyond_the_table
     # Past the table's 3 s timeout the silent neighbour is still in mind (else the caution would end).
     late = [t for t in after if t["t_s"] + to_wall > killed + 4.5]
     assert late and all(2 in t.get("silent", []) for t in late)
-    assert math.hypot(truth["vn"], truth["ve"]) < 2.5
+    assert math.hypot(truth["vn_m_s"], truth["ve_m_s"]) < 2.5
     assert any(r.get("kind") == "neighbor_silent" and r["id"] == 2 for r in recs)
 
 

@@ -269,7 +269,7 @@ def test_reboot_on_ground_disarmed_redoes_ekf_delay():
 def test_adsb_vehicle_sent_only_when_requested_and_moves():
     ap, g = new_ap()
     r = ap.control({"cmd": "adsb", "icao": 0xABCDE, "north_m": 100.0, "east_m": 0.0,
-                    "alt_m": 600.0, "vn": -10.0, "ve": 0.0}, 0.0)  # fmt: skip
+                    "alt_m": 600.0, "vn_m_s": -10.0, "ve_m_s": 0.0}, 0.0)  # fmt: skip
     assert r["ok"]
     assert "ADSB_VEHICLE" not in types(g.run(0.0, 2.0))
     g.ack(2.0, 511, 246, 500_000)
@@ -445,7 +445,7 @@ async def test_mavsdk_connect_arm_takeoff_offboard_and_pilot_override():
             dn, de = end["north_m"] - start["north_m"], end["east_m"] - start["east_m"]
             assert math.hypot(dn, de) > 6.0
             assert math.degrees(math.atan2(de, dn)) == pytest.approx(math.degrees(math.atan2(-2.0, 3.0)), abs=5.0)
-            assert (end["vn"], end["ve"]) == pytest.approx((3.0, -2.0), abs=0.1)
+            assert (end["vn_m_s"], end["ve_m_s"]) == pytest.approx((3.0, -2.0), abs=0.1)
             assert -end["down_m"] == pytest.approx(5.0, abs=0.3)
             vel = await first(tel.subscribe_velocity_ned())
             assert (vel.north_m_s, vel.east_m_s) == pytest.approx((3.0, -2.0), abs=0.15)
@@ -459,7 +459,7 @@ async def test_mavsdk_connect_arm_takeoff_offboard_and_pilot_override():
                 await asyncio.sleep(0.2)
             await asyncio.sleep(4.0)
             stopped = await truth(ap.ctl)
-            assert math.hypot(stopped["vn"], stopped["ve"]) < 0.1 and stopped["mode"] == Mode.LOITER
+            assert math.hypot(stopped["vn_m_s"], stopped["ve_m_s"]) < 0.1 and stopped["mode"] == Mode.LOITER
 
             await asyncio.wait_for(action.land(), CALL_TIMEOUT_S)
             assert (await first(tel.subscribe_flight_mode(), lambda fm: fm.name == "LAND", 5.0)).name == "LAND"
@@ -524,7 +524,7 @@ def test_truth_file_is_jsonl_at_10hz(tmp_path):
     lines = [json.loads(line) for line in path.read_text().splitlines()]
     assert 9 <= len(lines) <= 16
     keys = {"t_s", "sysid", "north_m", "east_m", "down_m", "lat", "lon", "alt_m",
-            "vn", "ve", "vd", "mode", "armed", "landed"}  # fmt: skip
+            "vn_m_s", "ve_m_s", "vd_m_s", "mode", "armed", "landed"}  # fmt: skip
     assert all(set(line) == keys for line in lines)
     assert all(line["sysid"] == 4 and line["east_m"] == -12.0 and line["landed"] for line in lines)
     stamps = [line["t_s"] for line in lines]

@@ -117,8 +117,8 @@ def test_track_from_truth_records():
     t0 = 1_700_000_000.0
     recs = [{"t_s": t0 - 1.0, "north_m": 0, "east_m": 0, "down_m": -10, "armed": True, "landed": False}]
     for i in range(11):
-        recs.append({"t_s": t0 + i, "north_m": 10.0 * i, "east_m": 0.0, "down_m": -10.0, "vn": 10.0, "ve": 0.0,
-                     "vd": 0.0, "armed": True, "landed": False})
+        recs.append({"t_s": t0 + i, "north_m": 10.0 * i, "east_m": 0.0, "down_m": -10.0, "vn_m_s": 10.0, "ve_m_s": 0.0,
+                     "vd_m_s": 0.0, "armed": True, "landed": False})
     recs.append({"t_s": t0 + 30.0, "north_m": 100.0, "east_m": 0.0, "down_m": 0.0, "armed": False, "landed": True})
     tr = track_from_truth(3, recs, t0, (0.0, 0.0), [(100.0, 0.0)], progress_events=[(t0 + 9.5, 1)])
     assert tr.t_s[0] == 0.0 and len(tr) == 12  # the sample before the start is dropped

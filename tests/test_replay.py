@@ -240,7 +240,7 @@ def write_synthetic_log(directory: Path, preset: str = "safe", vehicle_id: int =
         out = tick.step(inp, PLAN, params, vehicle_id)
         if state == "avoiding":
             memory, progress = out.memory, out.progress
-            vn, ve = out.command.north_m_s, out.command.east_m_s
+            vn, ve = out.command.vn_m_s, out.command.ve_m_s
             n, e = n + vn * 0.1, e + ve * 0.1
         log.write("tick", {**tick.input_record(inp), "out": tick.output_record(out), "state": state,
                            "sent": state == "avoiding", "lateness_s": 0.001, "mode": "GUIDED",
@@ -276,12 +276,12 @@ def test_counterfactual_carries_its_own_memory_forward(tmp_path):
         out = tick.step(tick.TickInput(inp.t_s, inp.own, inp.neighbors, progress, memory), PLAN, cf.params, 3)
         if r["state"] == "avoiding":  # the daemon kept its memory only while commanding
             memory, progress = out.memory, out.progress
-        expected.append((out.command.north_m_s, out.command.east_m_s, out.command.down_m_s))
+        expected.append((out.command.vn_m_s, out.command.ve_m_s, out.command.vd_m_s))
     assert rep.series.counterfactual == expected
     assert rep.cf_changed_ticks > 0
     # With the recorded memory instead, the rate limit would start from other commands.
     stateless = [tick.step(tick.input_from_record(r), PLAN, cf.params, 3).command for r in recs]
-    assert any((c.north_m_s, c.east_m_s, c.down_m_s) != x for c, x in zip(stateless, expected))
+    assert any((c.vn_m_s, c.ve_m_s, c.vd_m_s) != x for c, x in zip(stateless, expected))
 
 
 def test_several_vehicles_and_restarts_are_separate_runs(tmp_path, capsys):

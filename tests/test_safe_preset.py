@@ -33,8 +33,8 @@ def only(**features):
 def test_tie_break_gives_way_to_the_right_in_an_exact_head_on():
     paper = compute(own(), [nb(n=60.0)], NORTH, PAPER).command
     safe = compute(own(), [nb(n=60.0)], NORTH, only(tie_break=True)).command
-    assert paper.east_m_s == pytest.approx(0.0, abs=1e-9)  # the paper has nothing lateral
-    assert safe.east_m_s > 1.0  # northbound: right is east
+    assert paper.ve_m_s == pytest.approx(0.0, abs=1e-9)  # the paper has nothing lateral
+    assert safe.ve_m_s > 1.0  # northbound: right is east
 
 
 def test_tie_break_side_is_held_against_flip_flop():
@@ -42,24 +42,24 @@ def test_tie_break_side_is_held_against_flip_flop():
     mem = ControllerMemory()
     # A non-cooperative vehicle slightly to our left: its CPA side says "pass it on the right".
     out = compute(own(), [nb(n=80.0, e=-6.0, kind="noncoop")], NORTH, p, 0.0, mem)
-    first = out.command.east_m_s
+    first = out.command.ve_m_s
     # Noise moves it slightly to our right: the CPA side alone would now say "left".
     out2 = compute(own(), [nb(n=78.0, e=6.0, kind="noncoop")], NORTH, p, 1.0, out.memory)
     fresh = compute(own(), [nb(n=78.0, e=6.0, kind="noncoop")], NORTH, p, 1.0, ControllerMemory())
     assert first > 0
-    assert fresh.command.east_m_s < 0  # without memory it would flip...
-    assert out2.command.east_m_s > 0  # ...with hysteresis it keeps the side
+    assert fresh.command.ve_m_s < 0  # without memory it would flip...
+    assert out2.command.ve_m_s > 0  # ...with hysteresis it keeps the side
     # After the hold time the side may change.
     out3 = compute(own(), [nb(n=70.0, e=6.0, kind="noncoop")], NORTH, p, 7.0, out2.memory)
-    assert out3.command.east_m_s < 0
+    assert out3.command.ve_m_s < 0
 
 
 def test_non_cooperative_vehicle_is_passed_on_the_side_away_from_its_track():
     p = only(tie_break=True)
     right_of_us = compute(own(), [nb(n=100.0, e=10.0, kind="noncoop")], NORTH, p).command
     left_of_us = compute(own(), [nb(n=100.0, e=-10.0, kind="noncoop")], NORTH, p).command
-    assert right_of_us.east_m_s < left_of_us.east_m_s
-    assert right_of_us.east_m_s < 0  # it is east of our track: we go west
+    assert right_of_us.ve_m_s < left_of_us.ve_m_s
+    assert right_of_us.ve_m_s < 0  # it is east of our track: we go west
 
 
 def test_closing_gate_reacts_to_a_hovering_vehicle():
@@ -109,8 +109,8 @@ def test_a_close_silent_neighbour_slows_us_a_far_one_does_not():
     close = compute(own(), [nb(n=50.0, e=30.0, vn=0.0, age=1.5)], NORTH, p)
     far = compute(own(), [nb(n=300.0, vn=0.0, age=1.5)], NORTH, p)
     fresh = compute(own(), [nb(n=50.0, e=30.0, vn=0.0, age=0.2)], NORTH, p)
-    assert close.diagnostics.caution and math.hypot(close.command.north_m_s, close.command.east_m_s) <= 2.0 + 1e-9
-    assert not far.diagnostics.caution and far.command.north_m_s == pytest.approx(10.0)
+    assert close.diagnostics.caution and math.hypot(close.command.vn_m_s, close.command.ve_m_s) <= 2.0 + 1e-9
+    assert not far.diagnostics.caution and far.command.vn_m_s == pytest.approx(10.0)
     assert not fresh.diagnostics.caution
 
 
@@ -118,7 +118,7 @@ def test_rate_limit_bounds_the_change_per_tick():
     p = only(accel_limit_m_s2=3.0)
     out = compute(own(vn=0.0), [], NORTH, p, 0.0, ControllerMemory(0.0 - 0.1, (0.0, 0.0)))
     assert out.diagnostics.rate_limited
-    assert math.hypot(out.command.north_m_s, out.command.east_m_s) == pytest.approx(0.3)
+    assert math.hypot(out.command.vn_m_s, out.command.ve_m_s) == pytest.approx(0.3)
 
 
 def test_vertical_margin_ignores_traffic_far_above():
@@ -167,9 +167,9 @@ def _fly_pair(params, steps_s=120.0, leg_m=400.0):
                 n = NeighborState(1 - i, it.north_m, it.east_m, it.down_m, it.vn_m_s, it.ve_m_s, it.vd_m_s, 0.0)
                 out = tick.step(tick.TickInput(t, o, (n,), progress[i], memory[i]), plans[i], params, i)
                 progress[i], memory[i] = out.progress, out.memory
-                commands[i].append((out.command.north_m_s, out.command.east_m_s))
-                states[i] = model.set_velocity_setpoint(me, out.command.north_m_s, out.command.east_m_s,
-                                                        out.command.down_m_s).state
+                commands[i].append((out.command.vn_m_s, out.command.ve_m_s))
+                states[i] = model.set_velocity_setpoint(me, out.command.vn_m_s, out.command.ve_m_s,
+                                                        out.command.vd_m_s).state
         states = [model.step(s, model.DEFAULT_PARAMS, 0.02) for s in states]
         min_d = min(min_d, math.hypot(states[0].north_m - states[1].north_m, states[0].east_m - states[1].east_m))
     return states, progress, commands, min_d

@@ -120,7 +120,7 @@ def daemon_tick_work(sizes: tuple[int, ...] = (10, 100), preset: str = "safe", b
         senders = []
         for nb in random_neighbors(n, rng):
             lat, lon, alt = ORIGIN.to_geodetic(nb.north_m, nb.east_m, nb.down_m)
-            senders.append((nb.sender_id, lat, lon, alt, (nb.vel_n_m_s, nb.vel_e_m_s, 0.0), rng.uniform(0.0, 0.2)))
+            senders.append((nb.sender_id, lat, lon, alt, (nb.vn_m_s, nb.ve_m_s, 0.0), rng.uniform(0.0, 0.2)))
         flags = Status.GPS_OK | Status.IN_AIR
         state = {"t": 0.0, "seq": 0, "memory": ControllerMemory(), "progress": Progress(), "bytes": 0}
         parts = dict.fromkeys(("table", "to_ned", "step", "record"), 0.0)

@@ -233,7 +233,7 @@ def compute(
     # The loop runs for every neighbour of every tick (256 in the benchmarks), so the
     # parameters are read into locals once and the per-neighbour arithmetic is inline.
     on, oe, od = own.north_m, own.east_m, own.down_m
-    ovn, ove = own.vel_n_m_s, own.vel_e_m_s
+    ovn, ove = own.vn_m_s, own.ve_m_s
     vertical_m = params.vertical_margin_m
     predict, max_predict = params.predict, params.max_predict_s
     gps_margin, adsb_margin = params.gps_margin_m, params.gps_margin_m + params.adsb_margin_m
@@ -250,7 +250,7 @@ def compute(
         if vertical_m > 0.0 and abs(n.down_m - od) > vertical_m:
             terms.append(NeighborTerm(sid, math.nan, False, (0.0, 0.0), "vertical"))
             continue
-        nvn, nve = n.vel_n_m_s, n.vel_e_m_s
+        nvn, nve = n.vn_m_s, n.ve_m_s
         if predict:
             lead_s = max(0.0, min(n.age_s, max_predict))
             rel = (on - (n.north_m + nvn * lead_s), oe - (n.east_m + nve * lead_s))  # neighbour -> us
@@ -354,14 +354,14 @@ def _tie_break(direction: tuple[float, float], to_target: tuple[float, float], n
     is overtaking and gets plain repulsion (the overtaken vehicle keeps its course). Once
     chosen, the side is held for ``tie_break_hold_s``, so it never flips back and forth.
     """
-    course = to_target if math.hypot(*to_target) > COINCIDENT_M else (own.vel_n_m_s, own.vel_e_m_s)
+    course = to_target if math.hypot(*to_target) > COINCIDENT_M else (own.vn_m_s, own.ve_m_s)
     course_norm = math.hypot(*course)
     want = 0
     if course_norm > COINCIDENT_M:
         to_n = (-direction[0], -direction[1])
         cos_bearing = (course[0] * to_n[0] + course[1] * to_n[1]) / course_norm
         if cos_bearing > math.cos(math.radians(params.tie_break_front_deg)):
-            vr = (own.vel_n_m_s - n.vel_n_m_s, own.vel_e_m_s - n.vel_e_m_s)  # our velocity relative to it
+            vr = (own.vn_m_s - n.vn_m_s, own.ve_m_s - n.ve_m_s)  # our velocity relative to it
             vr2 = vr[0] * vr[0] + vr[1] * vr[1]
             t_cpa = max(0.0, -(rel[0] * vr[0] + rel[1] * vr[1]) / vr2) if vr2 > 1e-9 else 0.0
             cpa = (rel[0] + vr[0] * t_cpa, rel[1] + vr[1] * t_cpa)  # it -> us at closest approach

@@ -274,9 +274,9 @@ def encode(beacon: Beacon, key: KeyArg) -> bytes:
         _fixed(beacon.lat_deg, _DEG_SCALE, -_LAT_MAX, _LAT_MAX, "lat_deg"),
         _fixed(beacon.lon_deg, _DEG_SCALE, -_LON_MAX, _LON_MAX, "lon_deg"),
         _fixed(beacon.alt_m, _MM_SCALE, _ALT_MIN, _ALT_MAX, "alt_m"),
-        _fixed(vel[0], _CM_SCALE, -_VEL_MAX, _VEL_MAX, "vel_n_m_s"),
-        _fixed(vel[1], _CM_SCALE, -_VEL_MAX, _VEL_MAX, "vel_e_m_s"),
-        _fixed(vel[2], _CM_SCALE, -_VEL_MAX, _VEL_MAX, "vel_d_m_s"),
+        _fixed(vel[0], _CM_SCALE, -_VEL_MAX, _VEL_MAX, "vn_m_s"),
+        _fixed(vel[1], _CM_SCALE, -_VEL_MAX, _VEL_MAX, "ve_m_s"),
+        _fixed(vel[2], _CM_SCALE, -_VEL_MAX, _VEL_MAX, "vd_m_s"),
         int(flags),
         gps_wire,
     )

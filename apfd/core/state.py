@@ -17,9 +17,9 @@ class OwnState:
     north_m: float
     east_m: float
     down_m: float
-    vel_n_m_s: float = 0.0
-    vel_e_m_s: float = 0.0
-    vel_d_m_s: float = 0.0
+    vn_m_s: float = 0.0
+    ve_m_s: float = 0.0
+    vd_m_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,9 +37,9 @@ class NeighborState:
     north_m: float
     east_m: float
     down_m: float
-    vel_n_m_s: float
-    vel_e_m_s: float
-    vel_d_m_s: float = 0.0
+    vn_m_s: float
+    ve_m_s: float
+    vd_m_s: float = 0.0
     age_s: float = 0.0
     kind: str = "beacon"
 
@@ -48,6 +48,6 @@ class NeighborState:
 class VelocityCommand:
     """The NED velocity the daemon sends (offboard / GUIDED velocity setpoint)."""
 
-    north_m_s: float
-    east_m_s: float
-    down_m_s: float
+    vn_m_s: float
+    ve_m_s: float
+    vd_m_s: float

@@ -43,7 +43,7 @@ def step(inp: TickInput, plan: Mission, params: ApfParams, own_id: int) -> TickO
         last = plan.waypoints[-1] if plan.waypoints else None
         out = apf.compute(inp.own, inp.neighbors, None, params, inp.t_s, inp.memory, own_id)
         vd = apf.vertical_speed(inp.own, last, params) if last is not None else 0.0
-        command = VelocityCommand(out.command.north_m_s, out.command.east_m_s, vd)
+        command = VelocityCommand(out.command.vn_m_s, out.command.ve_m_s, vd)
         return TickOutput(command, out.diagnostics, progress, out.memory, True)
     out = apf.compute(inp.own, inp.neighbors, target, params, inp.t_s, inp.memory, own_id)
     return TickOutput(out.command, out.diagnostics, progress, out.memory, False)
@@ -53,6 +53,14 @@ def step(inp: TickInput, plan: Mission, params: ApfParams, own_id: int) -> TickO
 
 _OWN_FIELDS = tuple(f.name for f in fields(OwnState))
 _NEIGHBOR_FIELDS = tuple(f.name for f in fields(NeighborState))
+# Flight logs written before velocity was spelled vn_m_s / ve_m_s / vd_m_s: still replayed.
+_OLD_KEYS = {"vel_n_m_s": "vn_m_s", "vel_e_m_s": "ve_m_s", "vel_d_m_s": "vd_m_s"}
+
+
+def _state_fields(rec: dict) -> dict:
+    if "vel_n_m_s" not in rec:
+        return rec
+    return {_OLD_KEYS.get(k, k): v for k, v in rec.items()}
 
 
 def _as_dict(value, names: tuple[str, ...]) -> dict:
@@ -77,8 +85,8 @@ def input_from_record(rec: dict) -> TickInput:
     mem = rec["memory"]
     return TickInput(
         t_s=rec["t_s"],
-        own=OwnState(**rec["own"]),
-        neighbors=tuple(NeighborState(**n) for n in rec["neighbors"]),
+        own=OwnState(**_state_fields(rec["own"])),
+        neighbors=tuple(NeighborState(**_state_fields(n)) for n in rec["neighbors"]),
         progress=Progress(rec["progress"]),
         memory=ControllerMemory(mem["last_t_s"], tuple(mem["last_command"]),
                                 tuple(tuple(s) for s in mem["sides"]),
@@ -89,7 +97,7 @@ def input_from_record(rec: dict) -> TickInput:
 def output_record(out: TickOutput) -> dict:
     d = out.diagnostics
     return {
-        "command": [out.command.north_m_s, out.command.east_m_s, out.command.down_m_s],
+        "command": [out.command.vn_m_s, out.command.ve_m_s, out.command.vd_m_s],
         "progress": out.progress.index,
         "mission_done": out.mission_done,
         "diag": {

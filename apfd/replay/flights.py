@@ -568,7 +568,7 @@ def replay_run(run: RunLog, cf: Counterfactual | None = None, progress: Progress
             cf_held = (cf_memory, cf_progress)
             cf_memory, cf_progress = cf_out.memory, cf_out.progress
             c = cf_out.command
-            cf_cmd = [c.north_m_s, c.east_m_s, c.down_m_s]
+            cf_cmd = [c.vn_m_s, c.ve_m_s, c.vd_m_s]
             cf_avoid = cf_out.diagnostics.avoiding
             if in_control:
                 rep.cf_avoiding_ticks += cf_avoid
@@ -600,10 +600,10 @@ def replay_run(run: RunLog, cf: Counterfactual | None = None, progress: Progress
         if keep_series:
             ser.t_rel_s.append(t_rel)
             ser.state.append(state)
-            ser.own.append((own.north_m, own.east_m, own.down_m, own.vel_n_m_s, own.vel_e_m_s))
+            ser.own.append((own.north_m, own.east_m, own.down_m, own.vn_m_s, own.ve_m_s))
             ser.recorded.append(tuple(rec_cmd))
             c = out.command
-            ser.replayed.append((c.north_m_s, c.east_m_s, c.down_m_s))
+            ser.replayed.append((c.vn_m_s, c.ve_m_s, c.vd_m_s))
             ser.exact.append(exact)
             ser.counterfactual.append(tuple(cf_cmd))
             ser.rec_avoiding.append(rec_avoid and in_control)

@@ -325,14 +325,14 @@ def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "n
             t_rel = t - t0
             vr.ticks += 1
             vr.t_rel_s.append(t_rel)
-            vr.command.append((c.north_m_s, c.east_m_s, c.down_m_s))
+            vr.command.append((c.vn_m_s, c.ve_m_s, c.vd_m_s))
             diag = res.diagnostics
             av = diag.avoiding
             vr.avoiding.append(av)
             near = min(((x.sender_id, math.hypot(n - x.north_m, e - x.east_m)) for x in neighbors),
                        key=lambda p: p[1], default=(None, math.inf))
             vr.nearest.append(near)
-            speed = math.hypot(c.north_m_s, c.east_m_s)
+            speed = math.hypot(c.vn_m_s, c.ve_m_s)
             if speed > vr.max_command_m_s:
                 vr.max_command_m_s, vr.t_max_command_s = speed, t_rel
             vr.max_repulsion_m_s = max(vr.max_repulsion_m_s, math.hypot(*diag.repulsion_sum))

@@ -273,7 +273,7 @@ class MavsdkVehicle:
         from mavsdk.plugins.offboard import VelocityNedYaw
 
         # Yaw is obeyed: pass the current heading, or the vehicle turns north.
-        setpoint = VelocityNedYaw(cmd.north_m_s, cmd.east_m_s, cmd.down_m_s, self.telemetry.heading_deg)
+        setpoint = VelocityNedYaw(cmd.vn_m_s, cmd.ve_m_s, cmd.vd_m_s, self.telemetry.heading_deg)
         wrapper = self._offboard
 
         def call() -> None:

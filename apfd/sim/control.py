@@ -96,14 +96,15 @@ class FakeApControl:
         north_m: float,
         east_m: float,
         alt_m: float,
-        vn: float = 0.0,
-        ve: float = 0.0,
-        vd: float = 0.0,
+        vn_m_s: float = 0.0,
+        ve_m_s: float = 0.0,
+        vd_m_s: float = 0.0,
         **extra: Any,
     ) -> None:
         """Add or update a non-cooperative ADS-B vehicle (``alt_m`` AMSL, constant velocity)."""
         self.request(
-            "adsb", icao=icao, north_m=north_m, east_m=east_m, alt_m=alt_m, vn=vn, ve=ve, vd=vd, **extra
+            "adsb", icao=icao, north_m=north_m, east_m=east_m, alt_m=alt_m,
+            vn_m_s=vn_m_s, ve_m_s=ve_m_s, vd_m_s=vd_m_s, **extra,
         )
 
     def adsb_remove(self, icao: int | str) -> None:

@@ -106,9 +106,9 @@ class SimBeacon(NamedTuple):
     north_m: float
     east_m: float
     down_m: float
-    vn: float
-    ve: float
-    vd: float
+    vn_m_s: float
+    ve_m_s: float
+    vd_m_s: float
     speed: float  # horizontal speed, for the cutoff
 
 
@@ -417,7 +417,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
         own = s.own
         s.seq += 1
         b = SimBeacon(s.id, s.epoch, s.seq, int(round(t * 1e6)) + s.clock_us, own.north_m, own.east_m,
-                      own.down_m, own.vel_n_m_s, own.vel_e_m_s, own.vel_d_m_s, s.own_speed)
+                      own.down_m, own.vn_m_s, own.ve_m_s, own.vd_m_s, s.own_speed)
         counters["beacons_sent"] += 1
         sn, se = s.state.north_m, s.state.east_m
         for r in candidates(s):
@@ -461,7 +461,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
                 keep = ({sid for sid, _, _ in mem.sides} | {sid for sid, _ in held}
                         if (mem.sides or held) else None)
                 n_cut = 0
-                on, oe, ovn, ove = own.north_m, own.east_m, own.vel_n_m_s, own.vel_e_m_s
+                on, oe, ovn, ove = own.north_m, own.east_m, own.vn_m_s, own.ve_m_s
                 s_own = v.own_speed
                 cut_enabled, closing = c.enabled, c.closing
                 base, ttr, margin, predict_s = c.base_m, c.ttr_s, c.margin_m, c.predict_s
@@ -469,7 +469,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
                     if cut_enabled:
                         r = b.speed
                         if closing:
-                            rel = math.hypot(b.vn - ovn, b.ve - ove)
+                            rel = math.hypot(b.vn_m_s - ovn, b.ve_m_s - ove)
                             if rel > r:
                                 r = rel
                             if s_own > r:
@@ -483,7 +483,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
                         if dn * dn + de * de >= reach * reach and (keep is None or b.sender_id not in keep):
                             n_cut += 1
                             continue
-                    out.append(NeighborState(b.sender_id, b.north_m, b.east_m, b.down_m, b.vn, b.ve, b.vd,
+                    out.append(NeighborState(b.sender_id, b.north_m, b.east_m, b.down_m, b.vn_m_s, b.ve_m_s, b.vd_m_s,
                                              age, kind_of[b.sender_id]))
                 counters["neighbors_passed"] += len(out)
                 counters["neighbors_cut"] += n_cut
@@ -491,7 +491,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
         res = tick.step(tick.TickInput(t, own, neighbors, v.progress, v.memory), v.plan, v.params, v.id)
         counters["ticks"] += 1
         cmd = res.command
-        v.state = model.set_velocity_setpoint(v.state, cmd.north_m_s, cmd.east_m_s, cmd.down_m_s).state
+        v.state = model.set_velocity_setpoint(v.state, cmd.vn_m_s, cmd.ve_m_s, cmd.vd_m_s).state
         v.progress, v.memory = res.progress, res.memory
         if res.mission_done:
             v.state = model.set_mode(v.state, Mode.LAND).state

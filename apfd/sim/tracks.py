@@ -71,16 +71,16 @@ class Track:
     airborne: array = field(default_factory=lambda: array("b"))
     wp_reached: array = field(default_factory=lambda: array("i"))
 
-    def append(self, t_s: float, north_m: float, east_m: float, down_m: float, vn: float, ve: float,
-               vd: float, airborne: bool, wp_reached: int) -> None:
+    def append(self, t_s: float, north_m: float, east_m: float, down_m: float, vn_m_s: float,
+               ve_m_s: float, vd_m_s: float, airborne: bool, wp_reached: int) -> None:
         """Add one truth sample (times must increase)."""
         self.t_s.append(t_s)
         self.north_m.append(north_m)
         self.east_m.append(east_m)
         self.down_m.append(down_m)
-        self.vn_m_s.append(vn)
-        self.ve_m_s.append(ve)
-        self.vd_m_s.append(vd)
+        self.vn_m_s.append(vn_m_s)
+        self.ve_m_s.append(ve_m_s)
+        self.vd_m_s.append(vd_m_s)
         self.airborne.append(1 if airborne else 0)
         self.wp_reached.append(wp_reached)
 
@@ -167,8 +167,8 @@ def track_from_truth(vehicle_id: int, samples: Iterable[dict], t_start_unix_s: f
         if t < 0.0 or (len(tr.t_s) and t <= tr.t_s[-1]):
             continue
         on_ground = bool(rec.get("landed", False))
-        tr.append(t, rec["north_m"], rec["east_m"], rec["down_m"], rec.get("vn", 0.0), rec.get("ve", 0.0),
-                  rec.get("vd", 0.0), not on_ground, progress_at(events, rec["t_s"], times) if events else 0)
+        tr.append(t, rec["north_m"], rec["east_m"], rec["down_m"], rec.get("vn_m_s", 0.0), rec.get("ve_m_s", 0.0),
+                  rec.get("vd_m_s", 0.0), not on_ground, progress_at(events, rec["t_s"], times) if events else 0)
         if tr.t_landed_s is None and on_ground and not rec.get("armed", True) and t > 0.0:
             tr.t_landed_s = t
     return tr

@@ -87,9 +87,9 @@ echoed. Commands:
     its initial mode, with the EKF delay and home to do again. In the air the vehicle cannot
     vanish, so the choice here is: it comes back still armed and flying, in BRAKE holding
     position, with its position estimate and home kept, and the old setpoint dropped.
-``{"cmd": "adsb", "icao": 123, "north_m": .., "east_m": .., "alt_m": .., "vn": .., "ve": ..}``
+``{"cmd": "adsb", "icao": 123, "north_m": .., "east_m": .., "alt_m": .., "vn_m_s": .., "ve_m_s": ..}``
     add or update a non-cooperative ADS-B vehicle (``alt_m`` AMSL, or ``down_m`` instead;
-    optional ``vd``, ``callsign``, ``emitter_type``, ``squawk``). It flies a constant
+    optional ``vd_m_s``, ``callsign``, ``emitter_type``, ``squawk``). It flies a constant
     velocity. ADSB_VEHICLE messages (one per vehicle) are sent only at the rate asked for
     message id 246 by SET_MESSAGE_INTERVAL (as ArduPilot forwards at SRx_ADSB, default 0),
     e.g. MAVSDK ``transponder.set_rate_transponder(2)``.
@@ -107,7 +107,7 @@ Truth file
 line, line-buffered (a reader sees whole lines)::
 
     {"t_s": 1718000000.123, "sysid": 1, "north_m": 12.3, "east_m": -4.0, "down_m": -10.0,
-     "lat": -35.36, "lon": 149.16, "alt_m": 594.0, "vn": 9.9, "ve": 0.0, "vd": 0.0,
+     "lat": -35.36, "lon": 149.16, "alt_m": 594.0, "vn_m_s": 9.9, "ve_m_s": 0.0, "vd_m_s": 0.0,
      "mode": 4, "armed": true, "landed": false}
 
 ``t_s`` is Unix wall time (compare files from several vehicles by it); NED is about

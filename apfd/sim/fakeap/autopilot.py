@@ -172,9 +172,9 @@ class FakeAutopilot(ProtocolMixin, TelemetryMixin, FaultsMixin, ControlMixin):
             if self.state.armed:
                 self._armed_s += dt
             for t in self.adsb.values():
-                t.north_m += t.vn * dt
-                t.east_m += t.ve * dt
-                t.down_m += t.vd * dt
+                t.north_m += t.vn_m_s * dt
+                t.east_m += t.ve_m_s * dt
+                t.down_m += t.vd_m_s * dt
         self._phys_t += steps * dt
         if self.gps_lost(self._phys_t):
             self._drift_n += self._drift_dir[0] * GPS_LOSS_DRIFT_M_S * steps * dt
@@ -198,9 +198,9 @@ class FakeAutopilot(ProtocolMixin, TelemetryMixin, FaultsMixin, ControlMixin):
             "lat": round(lat, 9),
             "lon": round(lon, 9),
             "alt_m": round(alt, 4),
-            "vn": round(s.vn_m_s, 4),
-            "ve": round(s.ve_m_s, 4),
-            "vd": round(s.vd_m_s, 4),
+            "vn_m_s": round(s.vn_m_s, 4),
+            "ve_m_s": round(s.ve_m_s, 4),
+            "vd_m_s": round(s.vd_m_s, 4),
             "mode": s.mode,
             "armed": s.armed,
             "landed": s.landed,

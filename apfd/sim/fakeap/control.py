@@ -22,9 +22,9 @@ class AdsbTrack:
     north_m: float
     east_m: float
     down_m: float
-    vn: float
-    ve: float
-    vd: float
+    vn_m_s: float
+    ve_m_s: float
+    vd_m_s: float
     callsign: str
     emitter_type: int
     squawk: int
@@ -132,9 +132,9 @@ class ControlMixin:
             _f(req, "north_m"),
             _f(req, "east_m"),
             down,
-            _f(req, "vn", 0.0),
-            _f(req, "ve", 0.0),
-            _f(req, "vd", 0.0),
+            _f(req, "vn_m_s", 0.0),
+            _f(req, "ve_m_s", 0.0),
+            _f(req, "vd_m_s", 0.0),
             callsign,
             int(_f(req, "emitter_type", 1)),
             int(_f(req, "squawk", 1200)),

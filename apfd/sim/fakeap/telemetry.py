@@ -234,13 +234,13 @@ class TelemetryMixin:
         out = []
         for t in self.adsb.values():
             lat, lon, alt = self.origin.to_geodetic(t.north_m, t.east_m, t.down_m)
-            speed = math.hypot(t.vn, t.ve)
-            heading = int(math.degrees(math.atan2(t.ve, t.vn)) % 360.0 * 100) % 36000
+            speed = math.hypot(t.vn_m_s, t.ve_m_s)
+            heading = int(math.degrees(math.atan2(t.ve_m_s, t.vn_m_s)) % 360.0 * 100) % 36000
             out.append(
                 self._tx.adsb_vehicle_encode(
                     t.icao, int(round(lat * 1e7)), int(round(lon * 1e7)),
                     ADSB_ALTITUDE_TYPE_GEOMETRIC, int(round(alt * 1000)), heading,
-                    min(int(round(speed * 100)), 65535), max(-32768, min(32767, int(round(-t.vd * 100)))),
+                    min(int(round(speed * 100)), 65535), max(-32768, min(32767, int(round(-t.vd_m_s * 100)))),
                     t.callsign.encode(), t.emitter_type, 0, ADSB_FLAGS_VALID, t.squawk,
                 )
             )  # fmt: skip
