@@ -1,0 +1,5 @@
+import sys
+
+from apfd.monitor.cli import main
+
+sys.exit(main())
