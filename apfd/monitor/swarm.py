@@ -16,9 +16,9 @@ from apfd.core import beacon as beacon_codec
 from apfd.core.beacon import Beacon, Status
 from apfd.core.geo import GeoOrigin
 from apfd.core.neighbors import NeighborTable, Verdict
+from apfd.core.receive import BeaconReceiver
 from apfd.monitor.picture import Picture, picture
 from apfd.replay import tlogwriter
-from apfd.shell.transport import BeaconReceiver
 
 HISTORY_PERIOD_S = 0.5  # one history sample per this long (the plots need no more)
 MAX_SENDERS = 256  # a ground view of a swarm: more than any daemon tracks
