@@ -11,7 +11,7 @@ $(PY):
 	$(PY) -m pip install -q --upgrade pip
 
 $(STAMP): $(PY) pyproject.toml
-	$(PY) -m pip install -q -e '.[test,sim,monitor]'
+	$(PY) -m pip install -q -e '.[test,sim,monitor,mc]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,0 +1,107 @@
+"""Fly one encounter with every preset, paired, and measure it from truth: one row per preset.
+
+``off`` is no avoidance at all: every vehicle flies its route ignoring the others
+(``Scenario.reference()``, the apfd-sim reference run). It is flown first for every encounter
+because it is also the reference that excess times and deadlocks are measured against; the
+other presets fly the same scenario and the same engine seed (paired encounters).
+
+A row holds the encounter's factors and what was measured. Rows are plain JSON values
+(floats rounded to the millimetre / millisecond), so that a results file is the same bytes
+whoever computed it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Sequence
+
+from apfd.mc.model import EncounterModel
+from apfd.mc.sampling import Encounter, encounter
+from apfd.sim import fast, metrics
+from apfd.sim.scenario import Scenario
+from apfd.sim.tracks import RunResult, Track
+
+__all__ = ["OFF", "run_encounter", "run_batch", "flown"]
+
+OFF = "off"
+
+
+def _r(x: float | None, nd: int = 3) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(round(x, nd))
+
+
+def flown(scen: Scenario, preset: str) -> Scenario:
+    """The scenario as flown with ``preset`` (``off``: avoidance off for everyone)."""
+    if preset == OFF:
+        return scen.reference()
+    return dataclasses.replace(scen, apf={**scen.apf, "preset": preset})
+
+
+def _row(enc: Encounter, preset: str, rep: metrics.Report, result, wall_s: float) -> dict[str, Any]:
+    avoiding = [v for v in rep.vehicles if not v.hover and v.avoid]  # off: nobody
+    excess = [_r(v.excess_time_s) for v in avoiding if v.excess_time_s is not None] if preset != OFF else []
+    return {
+        "i": enc.index, "preset": preset, "seed": enc.seed,
+        "min_sep_m": _r(rep.min_separation_m),
+        "los": bool(rep.loss_of_separation),
+        "deadlock": bool(rep.deadlock) if preset != OFF else False,
+        "excess_s": excess,  # per avoiding vehicle (off: none, it is the reference)
+        "timed_out": bool(result.info.get("timed_out")),
+        "sim_s": _r(result.sim_time_s, 1),
+        **enc.factors,
+        "wall_s": _r(wall_s, 4),  # last: the only field that differs between two runs
+    }
+
+
+RefTimes = list  # [[vehicle id, total time s or None], ...] of the off run, as its row stores them
+
+
+def _reference(ref_times: RefTimes) -> RunResult:
+    """The off run as the metrics need it: each vehicle's total time, no samples."""
+    tracks = {vid: Track(vid, (0.0, 0.0), (), False, False, 0.0, t) for vid, t in ref_times}
+    return RunResult("reference", "fast", 0, tracks, 0.0, 0.0)
+
+
+def run_encounter(model: EncounterModel, seed: int, index: int, presets: Sequence[str],
+                  ref_times: RefTimes | None = None) -> list[dict[str, Any]]:
+    """Rows for encounter ``index``, one per preset in ``presets``.
+
+    ``off`` is flown whenever it is asked for or ``ref_times`` (its row's ``ref_times_s``,
+    from an earlier run of the same encounter) is not given: it is every preset's reference.
+    """
+    enc = encounter(model, seed, index)
+    scen = enc.scenario
+    rows = []
+    if ref_times is None or OFF in presets:
+        t0 = time.perf_counter()
+        off = fast.run(flown(scen, OFF), enc.seed)
+        wall = time.perf_counter() - t0
+        ref_times = [[vid, _r(None if tr.hover else tr.total_time_s)] for vid, tr in sorted(off.tracks.items())]
+        if OFF in presets:
+            rep = metrics.evaluate(off, off, scen.separation_m)
+            rows.append({**_row(enc, OFF, rep, off, wall), "ref_times_s": ref_times})
+    ref = _reference(ref_times)
+    times = [t for vid, t in ref_times if not scen.vehicle(vid).hover]
+    limit = None
+    if times and all(x is not None for x in times):  # what the deadlock verdict needs, as apfd-sim gives it
+        limit = metrics.DEADLOCK_FACTOR * max(times) + 10.0 + max(v.start_delay_s for v in scen.vehicles)
+    for preset in presets:
+        if preset == OFF:
+            continue
+        t0 = time.perf_counter()
+        res = fast.run(flown(scen, preset), enc.seed, max_time_s=limit)
+        rep = metrics.evaluate(res, ref, scen.separation_m)
+        rows.append(_row(enc, preset, rep, res, time.perf_counter() - t0))
+    return rows
+
+
+def run_batch(model: EncounterModel, seed: int, jobs: Sequence[tuple[int, tuple[str, ...], RefTimes | None]]
+              ) -> list[dict]:
+    """One Dask task: ``jobs`` are (encounter index, presets still to fly, its off run's
+    ref_times_s or None); returns their rows in order."""
+    out: list[dict] = []
+    for i, presets, ref_times in jobs:
+        out.extend(run_encounter(model, seed, i, presets, ref_times))
+    return out
