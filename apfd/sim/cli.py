@@ -1,6 +1,6 @@
 """``apfd-sim``: fly a scenario with the fast or the stack engine, measure it from truth.
 
-    apfd-sim SCENARIO [--engine fast|stack] [--set key=value ...] [--seed N]
+    apfd-sim SCENARIO [--engine fast|batch|stack] [--set key=value ...] [--seed N]
              [--json FILE] [--plot DIR] [--sweep key=a:b:step [--csv FILE]] [--no-reference]
 
 Every run is paired with its reference run (the same scenario, avoidance off for everyone),
@@ -43,6 +43,9 @@ def _engine_run(engine: str, scen: Scenario, seed: int, progress: Progress,
     if engine == "fast":
         from apfd.sim import fast
         return fast.run(scen, seed, progress=progress, max_time_s=max_time_s)
+    if engine == "batch":  # the fast engine vectorised (numpy): the same tracks, for big swarms
+        from apfd.sim import batch
+        return batch.run(scen, seed, progress=progress, max_time_s=max_time_s)
     if engine == "stack":
         try:
             from apfd.sim import stack  # lazily: it needs subprocesses, sockets, real time
@@ -79,7 +82,7 @@ def run_pair(scen: Scenario, seed: int = 0, engine: str = "fast", progress: Prog
     """
     reference = None
     limit = None
-    if with_reference and engine == "fast":
+    if with_reference and engine in ("fast", "batch"):
         progress(f"{scen.name}: reference run (avoidance off), {engine} engine, seed {seed}")
         reference = reference_run(engine, scen, seed, progress)
         times = [t.total_time_s for t in reference.tracks.values() if not t.hover]
@@ -181,8 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="apfd-sim", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scenario", help="scenario YAML file (configs/scenarios/*.yaml)")
-    p.add_argument("--engine", choices=("fast", "stack"), default="fast",
-                   help="fast: simulated time, no sockets (default); stack: fake autopilots + apfd daemons, real time")
+    p.add_argument("--engine", choices=("fast", "batch", "stack"), default="fast",
+                   help="fast: simulated time, no sockets (default); batch: the fast engine vectorised (numpy, big swarms); stack: fake autopilots + apfd daemons, real time")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario value, e.g. apf.time_to_react=5, faults.beacon_loss=0.3, "
                         "vehicles.1.v_max=5 (repeatable)")

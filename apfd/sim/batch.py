@@ -1,0 +1,950 @@
+"""The batch engine: the fast engine's very run, with every vehicle stepped as numpy arrays.
+
+``apfd-sim --engine batch`` flies one scenario; :func:`run_many` flies many independent
+runs (Monte Carlo encounters) at once, each in its own *group*: beacons never cross
+groups, and every group keeps its own seed, faults and end. Per physics step the work is
+a fixed number of numpy calls over all vehicles of all groups, so the Python cost is paid
+once per step instead of once per vehicle, neighbour and beacon.
+
+What is stepped, exactly as :mod:`apfd.sim.fast` does (same order within a step, same
+phases, the same counter-based fault decisions, the same cutoffs):
+
+* the vehicle model (:func:`apfd.sim.model.step` in GUIDED and LAND, the only modes the
+  fast engine flies) at 50 Hz;
+* telemetry at 10 Hz (truth + the vehicle's GPS offset);
+* beacons at 5 Hz with loss, duplication, delay and reordering, into one neighbour table
+  per receiver (:class:`apfd.core.neighbors.NeighborTable`'s rules: sequence numbers,
+  expiry at the receiver's tick, ``max_senders`` with eviction of a timed-out entry);
+* the control tick at 10 Hz: :func:`step_batch`, the vectorised :func:`apfd.core.tick.step`
+  (mission sequencer and :func:`apfd.core.apf.compute` with every feature of both presets,
+  the tie-break sides and the gate hysteresis carried per (vehicle, neighbour)).
+
+Exactness: every float operation is the scalar code's, in the scalar code's order
+(``math.hypot`` is reproduced bit for bit by :func:`hypot`, repulsions are summed per
+vehicle in sender-id order with ``np.add.at``, which adds sequentially), so on this machine
+the tracks are bit-identical to the fast engine's; the tests assert the contract the
+issue sets (commands within 1e-9 m/s of ``tick.step`` on random states, tracks within
+1 cm on the encounter suite and the paper's scenarios) and report the largest difference
+seen. What could break bit-identity elsewhere: a CPython whose ``math.hypot`` is computed
+differently (3.12 uses an fma), or a libm whose ``exp``/``cos`` differ (those are only
+called through :mod:`math`, on constants, never through numpy).
+
+The scalar fast engine stays the reference: the batch engine reuses its setup (vehicle
+templates, phases, GPS errors, the cutoff and delivery radius), and refuses controller
+parameters it was not reviewed for (:data:`SUPPORTED_FIELDS`) rather than ignore them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+import time
+from collections import defaultdict
+from typing import Callable, NamedTuple, Sequence
+
+import numpy as np
+
+from apfd.core import apf
+from apfd.core.apf import COINCIDENT_M, REPULSION_CEILING_M_S, ApfParams
+from apfd.sim import fast, model
+from apfd.sim.model import Mode
+from apfd.sim.scenario import Scenario
+from apfd.sim.tracks import RunResult, Track
+
+__all__ = ["run", "run_many", "step_batch", "hypot", "SUPPORTED_FIELDS", "UnsupportedParams", "KIND_CODES"]
+
+#: ApfParams fields the vectorised controller implements. A field not listed here makes the
+#: engine refuse to run (it would otherwise silently ignore a controller feature).
+SUPPORTED_FIELDS = frozenset({
+    "preset", "v_max", "d0", "ds", "alpha", "time_to_react", "altitude_gain_1_s", "climb_max_m_s",
+    "descent_max_m_s", "tie_break", "tie_break_angle_deg", "tie_break_front_deg", "tie_break_miss_m",
+    "tie_break_hold_s", "closing_gate", "gate_hold_s", "gate_fade_m", "min_radius_m", "predict",
+    "max_predict_s", "gps_margin_m", "stale_after_s", "stale_caution_radius_m", "stale_speed_m_s",
+    "accel_limit_m_s2", "vertical_margin_m", "adsb_margin_m", "adsb_time_to_react",
+})
+KIND_CODES = {"beacon": 0, "noncoop": 1, "adsb": 2}
+
+
+class UnsupportedParams(ValueError):
+    """ApfParams has fields the batch engine does not implement."""
+
+
+def check_params() -> None:
+    missing = {f.name for f in dataclasses.fields(ApfParams)} - SUPPORTED_FIELDS
+    if missing:
+        raise UnsupportedParams(f"the batch engine does not implement ApfParams field(s) {sorted(missing)}: "
+                                f"use the fast engine")
+
+
+# --------------------------------------------------------------------------------------
+# math.hypot, bit for bit
+
+def _dl_mul(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # Dekker's product with Veltkamp splitting, as CPython 3.11's mathmodule.c dl_mul().
+    t = x * 134217729.0
+    xh = t - (t - x)
+    xl = x - xh
+    t = y * 134217729.0
+    yh = t - (t - y)
+    yl = y - yh
+    p = xh * yh
+    q = xh * yl + xl * yh
+    z = p + q
+    return z, p - z + q + xl * yl
+
+
+_NUMPY_HYPOT_FROM = 1024  # below this many elements math.hypot in a loop is faster (measured)
+
+
+def hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``math.hypot(x, y)`` elementwise, the same bits (CPython 3.11's vector_norm).
+
+    ``np.hypot`` (libm) differs from ``math.hypot`` in the last bit for about one pair in a
+    thousand; a gate decision on such a bit would let the engines part. Short arrays go
+    through ``math.hypot`` itself (cheaper than 40 numpy calls), long ones through its
+    algorithm in numpy.
+    """
+    n = x.size
+    if n < _NUMPY_HYPOT_FROM:
+        return np.fromiter(map(math.hypot, x.tolist(), y.tolist()), float, n).reshape(x.shape)
+    with np.errstate(all="ignore"):
+        return _vector_norm(np.abs(x), np.abs(y))
+
+
+def _vector_norm(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    mx = np.maximum(x, y)
+    _, e = np.frexp(mx)
+    scale = np.ldexp(1.0, -e)
+    csum = np.ones_like(mx)
+    f1 = 0.0
+    f2 = 0.0
+    for v in (x, y):
+        v = v * scale
+        ph, pl = _dl_mul(v, v)
+        sh = csum + ph
+        f2 = f2 + ((csum - sh) + ph)
+        csum = sh
+        f1 = f1 + pl
+    h = np.sqrt(csum - 1.0 + (f1 + f2))
+    ph, pl = _dl_mul(-h, h)
+    sh = csum + ph
+    f2 = f2 + ((csum - sh) + ph)
+    f1 = f1 + pl
+    h = h + (sh - 1.0 + (f1 + f2)) / (2.0 * h)
+    out = h / scale
+    # Zeros, subnormals, inf and NaN take other branches of vector_norm: math.hypot itself.
+    odd = ~((mx >= 1e-290) & (mx <= 1e290))
+    if odd.any():
+        out[odd] = [math.hypot(a, b) for a, b in zip(x[odd].tolist(), y[odd].tolist())]
+    return out
+
+
+def _limit(vn: np.ndarray, ve: np.ndarray, max_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """apf.limit, elementwise: scaled to ``max_norm`` where longer; and where it clipped."""
+    norm = hypot(vn, ve)
+    clip = ~(norm <= max_norm)
+    scale = max_norm / np.where(clip, norm, 1.0)
+    return np.where(clip, vn * scale, vn), np.where(clip, ve * scale, ve), clip
+
+
+def _pmax0(x: np.ndarray) -> np.ndarray:
+    """Python's ``max(0.0, x)``."""
+    return np.where(x > 0.0, x, 0.0)
+
+
+# --------------------------------------------------------------------------------------
+# The controller, vectorised
+
+class Params(NamedTuple):
+    """One array per ApfParams field (one entry per vehicle), plus constants derived with math."""
+
+    arrays: dict[str, np.ndarray]
+    cos_front: np.ndarray  # cos(radians(tie_break_front_deg))
+    rot_right: tuple[np.ndarray, np.ndarray]  # cos, sin of -radians(tie_break_angle_deg) (side +1)
+    rot_left: tuple[np.ndarray, np.ndarray]  # cos, sin of +radians(tie_break_angle_deg) (side -1)
+
+    @staticmethod
+    def of(params: Sequence[ApfParams]) -> "Params":
+        check_params()
+        arrays = {}
+        for f in dataclasses.fields(ApfParams):
+            if f.name == "preset":
+                continue
+            arrays[f.name] = np.array([getattr(p, f.name) for p in params],
+                                      dtype=bool if f.type in ("bool", bool) else float)
+        front = np.array([math.cos(math.radians(p.tie_break_front_deg)) for p in params])
+        right = [-1 * math.radians(p.tie_break_angle_deg) for p in params]
+        left = [1 * math.radians(p.tie_break_angle_deg) for p in params]
+        return Params(arrays, front,
+                      (np.array([math.cos(a) for a in right]), np.array([math.sin(a) for a in right])),
+                      (np.array([math.cos(a) for a in left]), np.array([math.sin(a) for a in left])))
+
+    def take(self, idx: np.ndarray) -> "Params":
+        return Params({k: v[idx] for k, v in self.arrays.items()}, self.cos_front[idx],
+                      (self.rot_right[0][idx], self.rot_right[1][idx]),
+                      (self.rot_left[0][idx], self.rot_left[1][idx]))
+
+
+class Pairs(NamedTuple):
+    """The neighbours of the ticking vehicles, one entry per (vehicle, neighbour), grouped by
+    vehicle (``owner``, ascending) and within it by sender id, as the daemon passes them.
+
+    ``has_side``/``side``/``side_since`` and ``gated_at`` (``-inf``: none) are the vehicle's
+    controller memory about that neighbour."""
+
+    owner: np.ndarray
+    sender_id: np.ndarray
+    north_m: np.ndarray
+    east_m: np.ndarray
+    down_m: np.ndarray
+    vn: np.ndarray
+    ve: np.ndarray
+    age_s: np.ndarray
+    kind: np.ndarray  # KIND_CODES
+    has_side: np.ndarray
+    side: np.ndarray
+    side_since: np.ndarray
+    gated_at: np.ndarray
+
+
+class Own(NamedTuple):
+    north_m: np.ndarray
+    east_m: np.ndarray
+    down_m: np.ndarray
+    vn: np.ndarray
+    ve: np.ndarray
+
+
+class Mission(NamedTuple):
+    """Waypoints per vehicle, padded to the longest mission (``count`` per vehicle)."""
+
+    north_m: np.ndarray  # (vehicles, waypoints)
+    east_m: np.ndarray
+    down_m: np.ndarray
+    count: np.ndarray
+    arrival_radius_m: np.ndarray
+
+
+class StepOut(NamedTuple):
+    cmd_n: np.ndarray
+    cmd_e: np.ndarray
+    cmd_d: np.ndarray
+    progress: np.ndarray
+    mission_done: np.ndarray
+    last_t_s: np.ndarray  # the new memory: time of this tick...
+    last_cmd_n: np.ndarray  # ... and the command (for the rate limit)
+    last_cmd_e: np.ndarray
+    has_side: np.ndarray  # per pair: the new tie-break memory
+    side: np.ndarray
+    side_since: np.ndarray
+    gated_at: np.ndarray  # per pair: -inf where the memory drops it
+    gated_in: np.ndarray  # per pair (diagnostics)
+    caution: np.ndarray  # per vehicle (diagnostics)
+
+
+def step_batch(t_s: np.ndarray, own: Own, own_id: np.ndarray, progress: np.ndarray, plan: Mission, P: Params,
+               last_t_s: np.ndarray, last_cmd_n: np.ndarray, last_cmd_e: np.ndarray, nb: Pairs) -> StepOut:
+    """:func:`apfd.core.tick.step` for many vehicles at once (one entry per vehicle; ``last_t_s``
+    NaN = no previous tick). Same operations in the same order, so the same bits."""
+    with np.errstate(all="ignore"):
+        return _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_cmd_e, nb)
+
+
+def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_cmd_e, nb) -> StepOut:
+    A = P.arrays
+    nv = len(own.north_m)
+    rows = np.arange(nv)
+    on, oe, od, ovn, ove = own
+    # --- mission.advance / mission.target
+    idx = progress.astype(np.int64, copy=True)
+    last_col = max(plan.north_m.shape[1] - 1, 0)
+    active = idx < plan.count
+    while active.any():
+        j = np.minimum(idx, last_col)
+        dist = hypot(plan.north_m[rows, j] - on, plan.east_m[rows, j] - oe)
+        go = active & ~(dist > plan.arrival_radius_m)
+        idx = idx + go
+        active = go & (idx < plan.count)
+    has_t = idx < plan.count
+    j = np.minimum(idx, last_col)
+    tgt_n, tgt_e, tgt_d = plan.north_m[rows, j], plan.east_m[rows, j], plan.down_m[rows, j]
+    # Done: hold the last waypoint's altitude (tick.step), none: 0.
+    last_d = plan.down_m[rows, np.maximum(plan.count - 1, 0)]
+
+    v_max = A["v_max"]
+    # --- eq. 1
+    to_n = np.where(has_t, tgt_n - on, 0.0)
+    to_e = np.where(has_t, tgt_e - oe, 0.0)
+    tdist = np.where(has_t, hypot(to_n, to_e), 0.0)
+    half = v_max / 2.0
+    inner = v_max / (A["ds"] - tdist)
+    inner = np.where(inner < half, inner, half)
+    speed = np.where(tdist > A["d0"], v_max, np.where((tdist > A["ds"]) | (A["ds"] - tdist <= 0.0), half, inner))
+    ok = has_t & (tdist > COINCIDENT_M)
+    att_n = np.where(ok, to_n / tdist * speed, 0.0)
+    att_e = np.where(ok, to_e / tdist * speed, 0.0)
+
+    # --- eq. 2 and 3, per (vehicle, neighbour)
+    o = nb.owner
+    now = t_s[o]
+    vert_m = A["vertical_margin_m"][o]
+    vertical = (vert_m > 0.0) & (np.abs(nb.down_m - od[o]) > vert_m)
+    nvn, nve = nb.vn, nb.ve
+    lead = np.minimum(nb.age_s, A["max_predict_s"][o])
+    lead = _pmax0(lead)
+    predict = A["predict"][o]
+    rel_n = on[o] - np.where(predict, nb.north_m + nvn * lead, nb.north_m)
+    rel_e = oe[o] - np.where(predict, nb.east_m + nve * lead, nb.east_m)
+    d_true = hypot(rel_n, rel_e)
+    adsb = nb.kind == 2
+    gps_m = A["gps_margin_m"][o]
+    d = d_true - np.where(adsb, gps_m + A["adsb_margin_m"][o], gps_m)
+    d = np.where(d < COINCIDENT_M, COINCIDENT_M, d)
+    r = hypot(nvn, nve)
+    apart = d_true > COINCIDENT_M
+    closing = np.where(apart, ((nvn - ovn[o]) * rel_n + (nve - ove[o]) * rel_e) / d_true, 0.0)
+    r = np.where(A["closing_gate"][o] & (closing > r), closing, r)
+    caution_r = A["stale_caution_radius_m"][o]
+    caution_pair = ~vertical & (caution_r > 0.0) & (nb.age_s > A["stale_after_s"][o]) & (d < caution_r)
+    ttr_b = A["time_to_react"][o]
+    ttr_a = A["adsb_time_to_react"][o]
+    gate_m = np.where(adsb, np.where(ttr_a > 0, ttr_a, ttr_b), ttr_b) * r
+    min_r = A["min_radius_m"][o]
+    hold_s = A["gate_hold_s"][o]
+    by_min = d < min_r
+    by_ttr = ~by_min & (d < gate_m)
+    by_hold = ~by_min & ~by_ttr & (hold_s > 0.0) & (now - nb.gated_at < hold_s)
+    gin = ~vertical & (by_min | by_ttr | by_hold)
+    alpha = A["alpha"][o]
+    vm = v_max[o]
+    mag = np.where(d * alpha * REPULSION_CEILING_M_S <= vm, REPULSION_CEILING_M_S, vm / (alpha * d))
+    fade = A["gate_fade_m"][o]
+    depth = np.where(min_r > gate_m, min_r, gate_m) - d
+    mag = np.where((fade > 0.0) & (depth < fade), mag * np.where(depth > 0.0, depth / fade, 0.0), mag)
+    dir_n = rel_n / d_true
+    dir_e = rel_e / d_true
+    if not apart.all():  # positions coincide: the scalar rule, per pair (rare)
+        for k in np.flatnonzero(~apart & gin):
+            i = o[k]
+            dn, de = apf._coincident_direction((float(to_n[i]), float(to_e[i])), int(own_id[i]))
+            dir_n[k], dir_e[k] = dn, de
+
+    # --- tie-break (safe, feature 1) with its side hysteresis
+    has_side, side, since = nb.has_side.copy(), nb.side.copy(), nb.side_since.copy()
+    tb = gin & A["tie_break"][o]
+    if tb.any():
+        k = np.flatnonzero(tb)
+        ok_ = o[k]
+        tn_, te_ = to_n[ok_], to_e[ok_]
+        use_t = hypot(tn_, te_) > COINCIDENT_M
+        c0 = np.where(use_t, tn_, ovn[ok_])
+        c1 = np.where(use_t, te_, ove[ok_])
+        cnorm = hypot(c0, c1)
+        cos_b = (c0 * -dir_n[k] + c1 * -dir_e[k]) / cnorm
+        ahead = (cnorm > COINCIDENT_M) & (cos_b > P.cos_front[ok_])
+        vr0 = ovn[ok_] - nvn[k]
+        vr1 = ove[ok_] - nve[k]
+        vr2 = vr0 * vr0 + vr1 * vr1
+        rn, re = rel_n[k], rel_e[k]
+        t_cpa = np.where(vr2 > 1e-9, _pmax0(-(rn * vr0 + re * vr1) / vr2), 0.0)
+        cpa0 = rn + vr0 * t_cpa
+        cpa1 = re + vr1 * t_cpa
+        cross = c0 * cpa1 - c1 * cpa0
+        tie = (nb.kind[k] == 0) | (hypot(cpa0, cpa1) < A["tie_break_miss_m"][ok_])
+        want = np.where(ahead, np.where(tie | (cross > 0), 1, -1), 0).astype(side.dtype)
+        held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < A["tie_break_hold_s"][ok_]))
+        side[k] = np.where(held, side[k], want)
+        since[k] = np.where(held, since[k], now[k])
+        has_side[k] = True
+        s = side[k]
+        c = np.where(s > 0, P.rot_right[0][ok_], P.rot_left[0][ok_])
+        sn = np.where(s > 0, P.rot_right[1][ok_], P.rot_left[1][ok_])
+        d0_, d1_ = dir_n[k], dir_e[k]
+        turn = s != 0
+        dir_n[k] = np.where(turn, d0_ * c - d1_ * sn, d0_)
+        dir_e[k] = np.where(turn, d0_ * sn + d1_ * c, d1_)
+    gated_at = np.where(gin & ~by_hold, now, nb.gated_at)
+    gated_at = np.where(now - gated_at < hold_s, gated_at, -np.inf)
+
+    rep_n = np.zeros(nv)
+    rep_e = np.zeros(nv)
+    gk = np.flatnonzero(gin)
+    np.add.at(rep_n, o[gk], dir_n[gk] * mag[gk])  # sequential, in pair order: the scalar sum's order
+    np.add.at(rep_e, o[gk], dir_e[gk] * mag[gk])
+    caution = np.zeros(nv, dtype=bool)
+    caution[o[caution_pair]] = True
+
+    rep_n, rep_e, _ = _limit(rep_n, rep_e, v_max)
+    tot_n, tot_e, _ = _limit(att_n + rep_n, att_e + rep_e, v_max)
+    cn, ce, _ = _limit(tot_n, tot_e, A["stale_speed_m_s"])
+    tot_n = np.where(caution, cn, tot_n)
+    tot_e = np.where(caution, ce, tot_e)
+    accel = A["accel_limit_m_s2"]
+    rate = (accel > 0.0) & ~np.isnan(last_t_s)
+    if rate.any():
+        dt = _pmax0(t_s - last_t_s)
+        sn_, se_, _ = _limit(tot_n - last_cmd_n, tot_e - last_cmd_e, accel * dt)
+        tot_n = np.where(rate, last_cmd_n + sn_, tot_n)
+        tot_e = np.where(rate, last_cmd_e + se_, tot_e)
+
+    # apf.vertical_speed towards the target (or, done, the last waypoint)
+    goal_d = np.where(has_t, tgt_d, last_d)
+    vd = A["altitude_gain_1_s"] * (goal_d - od)
+    descent = A["descent_max_m_s"]
+    vd = np.where(vd < descent, vd, descent)
+    neg_climb = -A["climb_max_m_s"]
+    vd = np.where(vd > neg_climb, vd, neg_climb)
+    vd = np.where(has_t | (plan.count > 0), vd, 0.0)
+    return StepOut(tot_n, tot_e, vd, idx, ~has_t, t_s.astype(float), tot_n, tot_e, has_side, side, since,
+                   gated_at, gin, caution)
+
+
+# --------------------------------------------------------------------------------------
+# The engine
+
+_U53 = 1.0 / 9007199254740992.0
+_K = {name: np.uint64(v) for name, v in (("gold", 0x9E3779B97F4A7C15), ("m1", 0xBF58476D1CE4E5B9),
+                                          ("m2", 0x94D049BB133111EB), ("kind", 0xD1B54A32D192ED03),
+                                          ("snd", 0xABA0B3A5F1B5A9C5), ("rcv", 0x8CB92BA72F3D8DD7))}
+
+
+def _u(seed_key: np.ndarray, kind: int, sender: np.ndarray, receiver: np.ndarray, seq: np.ndarray) -> np.ndarray:
+    """fast._u elementwise: uint64 arithmetic wraps modulo 2**64 as the scalar masks."""
+    with np.errstate(over="ignore"):
+        x = (seed_key + np.uint64(kind) * _K["kind"] + sender.astype(np.uint64) * _K["snd"]
+             + receiver.astype(np.uint64) * _K["rcv"] + seq.astype(np.uint64) * _K["gold"])
+        x = x + _K["gold"]
+        x = (x ^ (x >> np.uint64(30))) * _K["m1"]
+        x = (x ^ (x >> np.uint64(27))) * _K["m2"]
+        x = x ^ (x >> np.uint64(31))
+    return (x >> np.uint64(11)).astype(np.float64) * _U53
+
+
+def _sqrt_controller(error: np.ndarray, p: float, accel: float) -> np.ndarray:
+    linear = accel / (p * p)
+    up = np.sqrt(np.maximum(2.0 * accel * (error - 0.5 * linear), 0.0))
+    dn = -np.sqrt(np.maximum(2.0 * accel * (-error - 0.5 * linear), 0.0))
+    return np.where(error > linear, up, np.where(error < -linear, dn, error * p))
+
+
+class _Fleet:
+    """Every vehicle of every group as arrays (index = group * size + slot, scenario order)."""
+
+    def __init__(self, scenarios: Sequence[Scenario], seeds: Sequence[int], cutoff: bool,
+                 vparams: model.VehicleParams, max_time_s: float | None) -> None:
+        check_params()
+        self.size = size = max(len(s.vehicles) for s in scenarios)
+        self.groups = g_n = len(scenarios)
+        V = g_n * size
+        self.vp = vparams
+        speed_bound = vparams.WPNAV_SPEED
+        self.specs: list = [None] * V
+        vehicles: list[fast._Vehicle | None] = [None] * V
+        self.limit_s = np.zeros(g_n)
+        self.seed_key = np.zeros(g_n, dtype=np.uint64)
+        self.loss = np.zeros(g_n)
+        self.dup = np.zeros(g_n)
+        self.reorder = np.zeros(g_n)
+        self.delay_steps = np.zeros(g_n, dtype=np.int64)
+        self.deliver_r2 = np.full(g_n, np.inf)
+        self.cut_on = np.zeros(g_n, dtype=bool)
+        self.info = []
+        for g, (scen, seed) in enumerate(zip(scenarios, seeds)):
+            f = scen.faults
+            self.limit_s[g] = max_time_s or scen.max_time_s or 3.0 * fast.estimate_time_s(scen)
+            rng = random.Random(seed)
+            self.seed_key[g] = np.uint64(fast._mix64(seed & fast._M64))
+            group = []
+            for i, spec in enumerate(scen.vehicles):
+                v = fast._Vehicle(spec, scen.params_for(spec), scen.altitude_m, vparams, f.gps_error_m, seed,
+                                  rng, f.clock_offset_s, i, speed_bound, cutoff)
+                vehicles[g * size + i] = v
+                self.specs[g * size + i] = spec
+                group.append(v)
+            delay_max_s = f.beacon_delay_s + (fast.REORDER_DELAY_S[1] if f.beacon_reorder > 0 else 0.0)
+            if delay_max_s + 1.0 / fast.BEACON_HZ >= fast.NEIGHBOR_TIMEOUT_S:
+                for v in group:
+                    v.cutoff.enabled = False
+            cut_on = all(v.cutoff.enabled for v in group)
+            reach_max = max((v.cutoff.reach_max_m for v in group if v.avoid and not v.hover), default=0.0)
+            deliver_r = (fast._delivery_radius_m(reach_max, speed_bound, f.gps_error_m, delay_max_s)
+                         if cut_on else math.inf)
+            self.cut_on[g] = cut_on
+            self.deliver_r2[g] = deliver_r * deliver_r
+            self.loss[g], self.dup[g], self.reorder[g] = f.beacon_loss, f.beacon_duplicate, f.beacon_reorder
+            self.delay_steps[g] = int(math.ceil(f.beacon_delay_s * fast.PHYSICS_HZ - 1e-9))
+            self.info.append({"cutoff": cut_on, "delivery_radius_m": deliver_r, "limit_s": float(self.limit_s[g])})
+        self.vehicles = vehicles
+        cuts = [v.cutoff if v is not None else None for v in vehicles]
+        self.cut_enabled = np.array([c is not None and c.enabled for c in cuts], dtype=bool)
+        self.cut_closing = np.array([c is not None and c.closing for c in cuts], dtype=bool)
+        for name in ("base", "ttr", "margin", "predict"):
+            attr = {"base": "base_m", "ttr": "ttr_s", "margin": "margin_m", "predict": "predict_s"}[name]
+            setattr(self, "cut_" + name, np.array([getattr(c, attr) if c is not None else 0.0 for c in cuts]))
+        present = np.array([v is not None for v in vehicles])
+        self.present = present
+        self.group = np.repeat(np.arange(g_n), size)
+        self.slot = np.tile(np.arange(size), g_n)
+
+        def col(fn, dtype=float, pad=0):
+            return np.array([fn(v) if v is not None else pad for v in vehicles], dtype=dtype)
+
+        self.id = col(lambda v: v.id, np.int64, -1)
+        self.avoid = col(lambda v: v.avoid, bool, False)
+        self.hover = col(lambda v: v.hover, bool, False)
+        self.receiver = present & self.avoid & ~self.hover
+        self.noncoop = ~(self.avoid & ~self.hover)  # what a receiver learns from the beacon
+        self.tel_phase = col(lambda v: v.tel_phase, np.int64)
+        self.ctl_phase = col(lambda v: v.ctl_phase, np.int64)
+        self.bcn_phase = col(lambda v: v.bcn_phase, np.int64)
+        self.gps_n = col(lambda v: v.gps.north_m if v.gps is not None else 0.0)
+        self.gps_e = col(lambda v: v.gps.east_m if v.gps is not None else 0.0)
+        self.has_gps = col(lambda v: v.gps is not None, bool, False)
+        # The vehicle model's state (the fields GUIDED and LAND use).
+        for name in ("north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "sp_vn_m_s", "sp_ve_m_s",
+                     "sp_vd_m_s", "sp_age_s", "target_down_m"):
+            setattr(self, name, col(lambda v, n=name: getattr(v.state, n)))
+        for name in ("guided_velocity", "landed", "armed"):
+            setattr(self, name, col(lambda v, n=name: getattr(v.state, n), bool, True if name == "landed" else False))
+        self.mode = col(lambda v: v.state.mode, np.int64, int(Mode.GUIDED))
+        if any(v is not None and (v.state.taking_off or v.state.mode != Mode.GUIDED) for v in vehicles):
+            raise RuntimeError("the batch engine starts from the fast engine's airborne GUIDED hover")
+        self.alive = present.copy()
+        self.landing = np.zeros(V, dtype=bool)
+        self.t_landed = np.full(V, np.nan)
+        # Telemetry (the daemon's OwnState) and the beacon contents.
+        self.own = {k: np.zeros(V) for k in ("n", "e", "d", "vn", "ve", "vd", "speed")}
+        self.seq = np.zeros(V, dtype=np.int64)
+        # Controller: parameters, mission, memory.
+        pad = ApfParams()
+        self.P = Params.of([v.params if v is not None else pad for v in vehicles])
+        w = max([len(v.plan.waypoints) for v in vehicles if v is not None] + [1])
+        wp = np.zeros((3, V, w))
+        for i, v in enumerate(vehicles):
+            if v is not None:
+                for k, t in enumerate(v.plan.waypoints):
+                    wp[:, i, k] = (t.north_m, t.east_m, t.down_m)
+        self.plan = Mission(wp[0], wp[1], wp[2], col(lambda v: len(v.plan.waypoints), np.int64),
+                            col(lambda v: v.plan.arrival_radius_m))
+        self.progress = np.zeros(V, dtype=np.int64)
+        self.last_t = np.full(V, np.nan)
+        self.last_cn = np.zeros(V)
+        self.last_ce = np.zeros(V)
+        # Per (receiver, sender slot): the neighbour table and the controller memory about it.
+        # Columns are the group's senders in ascending id (the order of NeighborTable.snapshot).
+        ids = self.id.reshape(g_n, size)
+        order = np.argsort(np.where(ids < 0, np.iinfo(np.int64).max, ids), axis=1, kind="stable")
+        self.col_vehicle = (order + (np.arange(g_n) * size)[:, None])  # (group, column) -> vehicle
+        self.col_of = np.empty(V, dtype=np.int64)
+        self.col_of[self.col_vehicle.ravel()] = np.tile(np.arange(size), g_n)
+        shape = (V, size)
+        self.held_seq = np.zeros(shape, dtype=np.int64)  # 0: no entry (sequence numbers start at 1)
+        self.rx_s = np.zeros(shape)
+        self.upd = np.zeros(shape, dtype=np.int64)  # update order, for least-recently-updated eviction
+        self.entries = np.zeros(V, dtype=np.int64)
+        self.has_side = np.zeros(shape, dtype=bool)
+        self.side = np.zeros(shape, dtype=np.int8)
+        self.side_since = np.zeros(shape)
+        self.gated_at = np.full(shape, -np.inf)
+        # Beacons sent, by sender and sequence number (a ring long enough for any held entry).
+        delay_max = max(float(d) for d in self.delay_steps) / fast.PHYSICS_HZ + fast.REORDER_DELAY_S[1]
+        self.ring = int(2 ** math.ceil(math.log2((fast.NEIGHBOR_TIMEOUT_S + delay_max + 1.0) * fast.BEACON_HZ + 4)))
+        self.bcn = {k: np.zeros((V, self.ring)) for k in ("n", "e", "d", "vn", "ve", "speed")}
+
+
+def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | None = None,
+        max_time_s: float | None = None, cutoff: bool = True,
+        vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS) -> RunResult:
+    """Fly ``scenario`` as :func:`apfd.sim.fast.run` does, vectorised (same arguments)."""
+    return run_many([scenario], [seed], progress=progress, max_time_s=max_time_s, cutoff=cutoff,
+                    vehicle_params=vehicle_params)[0]
+
+
+def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: Callable[[str], None] | None = None,
+             max_time_s: float | None = None, cutoff: bool = True,
+             vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS) -> list[RunResult]:
+    """Fly independent runs at once (one group each); each result is what
+    :func:`apfd.sim.fast.run` gives for that scenario and seed. ``wall_time_s`` of each is the
+    whole batch's wall time divided by the number of runs."""
+    if len(scenarios) != len(seeds):
+        raise ValueError("one seed per scenario")
+    if not scenarios:
+        return []
+    with np.errstate(all="ignore"):  # masked-out lanes divide by zero; np.where drops them
+        return _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params)
+
+
+def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) -> list[RunResult]:
+    wall0 = time.perf_counter()
+    F = _Fleet(scenarios, seeds, cutoff, vehicle_params, max_time_s)
+    vp = vehicle_params
+    DT = fast.DT_S
+    V, size, G = len(F.id), F.size, F.groups
+    timeout = fast.NEIGHBOR_TIMEOUT_S
+    max_senders = fast.MAX_NEIGHBORS
+    counters = [defaultdict(int) for _ in range(G)]
+    cnt = {k: np.zeros(G, dtype=np.int64) for k in ("beacons_sent", "deliveries", "lost", "duplicated", "reordered",
+                                                     "ticks", "neighbors_passed", "neighbors_cut")}
+    flying = F.present & ~F.hover
+    remaining = np.bincount(F.group[flying], minlength=G)
+    running = np.ones(G, dtype=bool)  # the group's loop still runs
+    end_t = np.zeros(G)
+    samples: list[tuple[float, np.ndarray, tuple]] = []  # (t, vehicle indices, columns)
+    landed_samples: list[tuple[float, np.ndarray, tuple]] = []
+    pending: dict[int, list[tuple]] = defaultdict(list)
+    ctr = 0  # creation order of deliveries (the scalar engine's offer order within a step)
+    # model constants, through math as model.step computes them
+    gain = (1.0 - math.exp(-DT / vp.vel_tc_s)) / DT
+    z_gain = 1.0 - math.exp(-DT / vp.vel_z_tc_s)
+    land_high = vp.LAND_SPEED_HIGH if vp.LAND_SPEED_HIGH > 0.0 else vp.WPNAV_SPEED_DN
+
+    def telemetry(sel: np.ndarray) -> None:
+        own = F.own
+        own["n"][sel] = np.where(F.has_gps[sel], F.north_m[sel] + F.gps_n[sel], F.north_m[sel])
+        own["e"][sel] = np.where(F.has_gps[sel], F.east_m[sel] + F.gps_e[sel], F.east_m[sel])
+        own["d"][sel] = F.down_m[sel]
+        own["vn"][sel] = F.vn_m_s[sel]
+        own["ve"][sel] = F.ve_m_s[sel]
+        own["vd"][sel] = F.vd_m_s[sel]
+        own["speed"][sel] = hypot(F.vn_m_s[sel], F.ve_m_s[sel])
+
+    def send(senders: np.ndarray, k: int) -> None:
+        nonlocal ctr
+        F.seq[senders] += 1
+        slot = F.seq[senders] % F.ring
+        for key in ("n", "e", "d", "vn", "ve", "speed"):
+            F.bcn[key][senders, slot] = F.own[key][senders]
+        g = F.group[senders]
+        np.add.at(cnt["beacons_sent"], g, 1)
+        # every (sender, receiver) of the same group, in the scalar engine's order
+        rcv = (g * size)[:, None] + np.arange(size)[None, :]
+        s_ = np.broadcast_to(senders[:, None], rcv.shape)
+        ok = F.receiver[rcv] & F.alive[rcv] & (rcv != s_)
+        dn = F.north_m[rcv] - F.north_m[s_]
+        de = F.east_m[rcv] - F.east_m[s_]
+        gg = np.broadcast_to(g[:, None], rcv.shape)
+        ok &= ~(F.cut_on[gg] & (dn * dn + de * de > F.deliver_r2[gg]))
+        s, r, gg = s_[ok], rcv[ok], gg[ok]
+        if not len(s):
+            return
+        seq = F.seq[s]
+        sid, rid = F.id[s], F.id[r]
+        lossy = F.loss[gg] > 0
+        if lossy.any():
+            lost = lossy & (_u(F.seed_key[gg], 1, sid, rid, seq) < F.loss[gg])
+            np.add.at(cnt["lost"], gg[lost], 1)
+            keep = ~lost
+            s, r, gg, seq, sid, rid = s[keep], r[keep], gg[keep], seq[keep], sid[keep], rid[keep]
+        copies = np.ones(len(s), dtype=np.int64)
+        dupe = F.dup[gg] > 0
+        if dupe.any():
+            copies = np.where(dupe & (_u(F.seed_key[gg], 2, sid, rid, seq) < F.dup[gg]), 2, 1)
+            np.add.at(cnt["duplicated"], gg, copies - 1)
+        # copy c of each delivery; order: sender, receiver, copy
+        rep = np.repeat(np.arange(len(s)), copies)
+        c = np.arange(len(rep)) - np.repeat(np.cumsum(copies) - copies, copies)
+        s, r, gg, seq, sid, rid = s[rep], r[rep], gg[rep], seq[rep], sid[rep], rid[rep]
+        due = k + F.delay_steps[gg]
+        ro = F.reorder[gg] > 0
+        if ro.any():
+            lo, hi = fast.REORDER_DELAY_S
+            u_kind = np.where(c == 0, 3, 4)
+            hit = np.zeros(len(s), dtype=bool)
+            extra = np.zeros(len(s), dtype=np.int64)
+            for kind in (3, 4):
+                m = ro & (u_kind == kind)
+                if m.any():
+                    hit[m] = _u(F.seed_key[gg[m]], kind, sid[m], rid[m], seq[m]) < F.reorder[gg[m]]
+            for kind in (5, 6):
+                m = hit & (u_kind == kind - 2)
+                if m.any():
+                    u = _u(F.seed_key[gg[m]], kind, sid[m], rid[m], seq[m])
+                    extra[m] = np.ceil((lo + (hi - lo) * u) * fast.PHYSICS_HZ - 1e-9).astype(np.int64)
+            np.add.at(cnt["reordered"], gg[hit], 1)
+            due = due + extra
+        order = ctr + np.arange(len(s))
+        ctr += len(s)
+        for d in np.unique(due):
+            m = due == d
+            pending[int(d)].append((r[m], F.col_of[s[m]], seq[m], order[m]))
+
+    def deliver(k: int, t: float) -> None:
+        items = pending.pop(k, None)
+        if not items:
+            return
+        r = np.concatenate([x[0] for x in items])
+        col = np.concatenate([x[1] for x in items])
+        seq = np.concatenate([x[2] for x in items])
+        order = np.concatenate([x[3] for x in items])
+        live = F.alive[r] & running[F.group[r]]
+        r, col, seq, order = r[live], col[live], seq[live], order[live]
+        if not len(r):
+            return
+        np.add.at(cnt["deliveries"], F.group[r], 1)
+        # The common case: per (receiver, sender) the highest sequence number offered wins.
+        flat = r * size + col
+        srt = np.lexsort((order, -seq, flat))  # per entry: highest seq first, then earliest offer
+        flat_s = flat[srt]
+        first = np.ones(len(flat_s), dtype=bool)
+        first[1:] = flat_s[1:] != flat_s[:-1]
+        best = srt[first]
+        bflat, bseq, border, br = flat[best], seq[best], order[best], r[best]
+        held = F.held_seq.ravel()
+        new = held[bflat] == 0
+        need = np.bincount(br[new], minlength=V)
+        full = (F.entries + need) > max_senders
+        slow = full[br]
+        acc = ~slow & (bseq > held[bflat])
+        held[bflat[acc]] = bseq[acc]
+        F.rx_s.ravel()[bflat[acc]] = t
+        F.upd.ravel()[bflat[acc]] = k * (1 << 40) + border[acc]
+        F.entries += np.bincount(br[acc & new], minlength=V)
+        if slow.any():  # a receiver whose table may fill up: NeighborTable.offer, one by one
+            sl = full[r]
+            idx = np.flatnonzero(sl)
+            idx = idx[np.argsort(order[idx], kind="stable")]
+            rx, upd = F.rx_s.ravel(), F.upd.ravel()
+            for i in idx:
+                ri, f_, sq = int(r[i]), int(flat[i]), int(seq[i])
+                if held[f_] == 0:
+                    if F.entries[ri] >= max_senders:
+                        row = slice(ri * size, ri * size + size)
+                        occupied = np.flatnonzero(held[row] > 0)
+                        lru = ri * size + occupied[np.argmin(upd[row][occupied])]
+                        if rx[lru] < t - timeout:
+                            held[lru] = 0
+                            counters[F.group[ri]]["table_evicted"] += 1
+                        else:
+                            counters[F.group[ri]]["table_table_full"] += 1
+                            continue
+                    else:
+                        F.entries[ri] += 1
+                elif sq <= held[f_]:
+                    continue
+                held[f_] = sq
+                rx[f_] = t
+                upd[f_] = k * (1 << 40) + int(order[i])
+
+    def control(tick: np.ndarray, t: float) -> None:
+        nt = len(tick)
+        own = F.own
+        pairs_o = np.zeros(0, dtype=np.int64)
+        pflat = np.zeros(0, dtype=np.int64)
+        av = F.avoid[tick]
+        if av.any():
+            rows = tick[av]
+            held = F.held_seq[rows]
+            expired = (held > 0) & (F.rx_s[rows] < t - timeout)
+            if expired.any():
+                held[expired] = 0
+                F.held_seq[rows] = held
+                F.entries[rows] -= expired.sum(axis=1)
+            ri, cj = np.nonzero(held > 0)  # row-major: by vehicle, then sender id
+            owner = np.flatnonzero(av)[ri]
+            veh = rows[ri]
+            flat = veh * size + cj
+            snd = F.col_vehicle[F.group[veh], cj]
+            slot = F.held_seq.ravel()[flat] % F.ring
+            bn, be = F.bcn["n"][snd, slot], F.bcn["e"][snd, slot]
+            bvn, bve, bsp = F.bcn["vn"][snd, slot], F.bcn["ve"][snd, slot], F.bcn["speed"][snd, slot]
+            keep = np.ones(len(flat), dtype=bool)
+            cut_enabled = F.cut_enabled[veh]
+            if len(flat) and cut_enabled.any():
+                closing, base, ttr = F.cut_closing[veh], F.cut_base[veh], F.cut_ttr[veh]
+                margin, pred = F.cut_margin[veh], F.cut_predict[veh]
+                rr = bsp.copy()
+                rel = hypot(bvn - own["vn"][veh], bve - own["ve"][veh])
+                rr = np.where(closing & (rel > rr), rel, rr)
+                s_own = own["speed"][veh]
+                rr = np.where(closing & (s_own > rr), s_own, rr)
+                reach = ttr * rr
+                reach = np.where(reach < base, base, reach)
+                reach = reach + (margin + pred * bsp)
+                dn = bn - own["n"][veh]
+                de = be - own["e"][veh]
+                mem_keep = F.has_side.ravel()[flat] | (F.gated_at.ravel()[flat] > -np.inf)
+                any_mem = (F.has_side[rows].any(axis=1) | (F.gated_at[rows] > -np.inf).any(axis=1))[ri]
+                far = dn * dn + de * de >= reach * reach
+                keep = ~(cut_enabled & far & ~(any_mem & mem_keep))
+            np.add.at(cnt["neighbors_cut"], F.group[veh[~keep]], 1)
+            pairs_o, pflat, snd, slot = owner[keep], flat[keep], snd[keep], slot[keep]
+            veh_k = veh[keep]
+            rx = F.rx_s.ravel()[pflat]
+            nb = Pairs(pairs_o, F.id[snd], F.bcn["n"][snd, slot], F.bcn["e"][snd, slot], F.bcn["d"][snd, slot],
+                       F.bcn["vn"][snd, slot], F.bcn["ve"][snd, slot], _pmax0(t - rx),
+                       np.where(F.noncoop[snd], 1, 0), F.has_side.ravel()[pflat], F.side.ravel()[pflat],
+                       F.side_since.ravel()[pflat], F.gated_at.ravel()[pflat])
+            np.add.at(cnt["neighbors_passed"], F.group[veh_k], 1)
+        else:
+            nb = Pairs(*([np.zeros(0, dtype=np.int64)] * 2 + [np.zeros(0)] * 6 + [np.zeros(0, dtype=np.int64)]
+                         + [np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int8), np.zeros(0), np.zeros(0)]))
+        out = step_batch(np.full(nt, t), Own(own["n"][tick], own["e"][tick], own["d"][tick], own["vn"][tick],
+                                             own["ve"][tick]),
+                         F.id[tick], F.progress[tick],
+                         Mission(F.plan.north_m[tick], F.plan.east_m[tick], F.plan.down_m[tick], F.plan.count[tick],
+                                 F.plan.arrival_radius_m[tick]),
+                         F.P.take(tick), F.last_t[tick], F.last_cn[tick], F.last_ce[tick], nb)
+        np.add.at(cnt["ticks"], F.group[tick], 1)
+        # the new memory: rows of the ticking vehicles are replaced by what the tick kept
+        F.has_side[tick] = False
+        F.gated_at[tick] = -np.inf
+        if len(pflat):
+            F.has_side.ravel()[pflat] = out.has_side
+            F.side.ravel()[pflat] = out.side
+            F.side_since.ravel()[pflat] = out.side_since
+            F.gated_at.ravel()[pflat] = out.gated_at
+        F.progress[tick] = out.progress
+        F.last_t[tick], F.last_cn[tick], F.last_ce[tick] = out.last_t_s, out.last_cmd_n, out.last_cmd_e
+        # model.set_velocity_setpoint (GUIDED: every ticking vehicle is)
+        finite = np.isfinite(out.cmd_n) & np.isfinite(out.cmd_e) & np.isfinite(out.cmd_d)
+        sp = tick[finite]
+        F.sp_vn_m_s[sp], F.sp_ve_m_s[sp], F.sp_vd_m_s[sp] = out.cmd_n[finite], out.cmd_e[finite], out.cmd_d[finite]
+        F.sp_age_s[sp] = 0.0
+        F.guided_velocity[sp] = ~F.landed[sp]
+        # mission done: LAND (model.set_mode)
+        done = tick[out.mission_done]
+        F.mode[done] = int(Mode.LAND)
+        F.guided_velocity[done] = False
+        F.sp_age_s[done] = np.inf
+        F.target_down_m[done] = F.down_m[done]
+        F.landing[done] = True
+
+    def physics(sel: np.ndarray, t_next: float) -> np.ndarray:
+        """model.step for the selected (airborne, GUIDED or LAND) vehicles; returns those that
+        touched down in LAND (disarmed)."""
+        down = F.down_m[sel]
+        vn0, ve0, vd0 = F.vn_m_s[sel], F.ve_m_s[sel], F.vd_m_s[sel]
+        sp_age = F.sp_age_s[sel] + DT
+        guided = F.mode[sel] == int(Mode.GUIDED)
+        land = F.mode[sel] == int(Mode.LAND)
+        gv = guided & F.guided_velocity[sel]
+        fly = gv & (sp_age <= vp.GUID_TIMEOUT)
+        dropped = gv & ~fly
+        tn = np.where(fly, F.sp_vn_m_s[sel], 0.0)
+        te = np.where(fly, F.sp_ve_m_s[sel], 0.0)
+        target_down = np.where(fly | dropped | land, down, F.target_down_m[sel])
+        F.guided_velocity[sel] = F.guided_velocity[sel] & ~dropped
+        vd_t = np.where(land, np.where(-down > vp.LAND_ALT_LOW, land_high, vp.LAND_SPEED), F.sp_vd_m_s[sel])
+        speed_dn = np.where(land, np.maximum(vp.WPNAV_SPEED_DN, vd_t), vp.WPNAV_SPEED_DN)
+        accel_h = vp.WPNAV_ACCEL
+        vmax = vp.WPNAV_SPEED
+        t_speed = hypot(tn, te)
+        over = t_speed > vmax
+        tn = np.where(over, tn * vmax / t_speed, tn)
+        te = np.where(over, te * vmax / t_speed, te)
+        an = (tn - vn0) * gain
+        ae = (te - ve0) * gain
+        a = hypot(an, ae)
+        over = a > accel_h
+        an = np.where(over, an * accel_h / a, an)
+        ae = np.where(over, ae * accel_h / a, ae)
+        vn = vn0 + an * DT
+        ve = ve0 + ae * DT
+        vd_t = np.where(fly | land, vd_t, _sqrt_controller(target_down - down, vp.PSC_POSZ_P, vp.WPNAV_ACCEL_Z))
+        vd_t = np.where(vd_t < -vp.PILOT_SPEED_UP, -vp.PILOT_SPEED_UP, np.where(vd_t > speed_dn, speed_dn, vd_t))
+        az = (vd_t - vd0) * z_gain / DT
+        az = np.where(az > vp.WPNAV_ACCEL_Z, vp.WPNAV_ACCEL_Z, np.where(az < -vp.WPNAV_ACCEL_Z, -vp.WPNAV_ACCEL_Z, az))
+        vd = vd0 + az * DT
+        north = F.north_m[sel] + 0.5 * (vn0 + vn) * DT
+        east = F.east_m[sel] + 0.5 * (ve0 + ve) * DT
+        down = down + 0.5 * (vd0 + vd) * DT
+        touch = (down >= 0.0) & (vd >= 0.0)
+        F.north_m[sel], F.east_m[sel] = north, east
+        F.down_m[sel] = np.where(touch, 0.0, down)
+        F.vn_m_s[sel] = np.where(touch, 0.0, vn)
+        F.ve_m_s[sel] = np.where(touch, 0.0, ve)
+        F.vd_m_s[sel] = np.where(touch, 0.0, vd)
+        F.sp_age_s[sel] = sp_age
+        F.target_down_m[sel] = np.where(touch, 0.0, target_down)
+        F.landed[sel] = touch
+        F.armed[sel] = F.armed[sel] & ~(touch & land)
+        F.guided_velocity[sel] = F.guided_velocity[sel] & ~touch
+        if touch.any() and not (touch <= land).all():
+            raise RuntimeError("a vehicle touched down outside LAND: not a fast-engine run")
+        return sel[touch & land]
+
+    def record(t: float, sel: np.ndarray, into: list) -> None:
+        into.append((t, sel, (F.north_m[sel], F.east_m[sel], F.down_m[sel], F.vn_m_s[sel], F.ve_m_s[sel],
+                              F.vd_m_s[sel], np.where(F.landed[sel], 0, 1), F.progress[sel].copy())))
+
+    telemetry(np.flatnonzero(F.present))
+    k = -int(fast.WARMUP_S * fast.PHYSICS_HZ)
+    last_report = time.perf_counter()
+    tel_m = [F.tel_phase == p for p in range(fast.TEL_STEPS)]
+    ctl_m = [F.ctl_phase == p for p in range(fast.CTL_STEPS)]
+    bcn_m = [F.bcn_phase == p for p in range(fast.BCN_STEPS)]
+    while True:
+        t = k / fast.PHYSICS_HZ
+        live = F.alive & running[F.group]
+        if k >= 0 and k % fast.TRACK_STEPS == 0:
+            record(t, np.flatnonzero(live), samples)
+        stop = running & ((remaining == 0) | (t >= F.limit_s))
+        if stop.any():
+            end_t[stop] = t
+            running &= ~stop
+            live &= running[F.group]
+            if not running.any():
+                break
+        telemetry(np.flatnonzero(live & tel_m[k % fast.TEL_STEPS]))
+        senders = np.flatnonzero(live & bcn_m[k % fast.BCN_STEPS])
+        if len(senders):
+            send(senders, k)
+        deliver(k, t)
+        if k >= 0:
+            tick = np.flatnonzero(live & ctl_m[k % fast.CTL_STEPS] & ~F.hover & ~F.landing)
+            if len(tick):
+                control(tick, t)
+        t_next = (k + 1) / fast.PHYSICS_HZ
+        moving = np.flatnonzero(live & ~F.landed)
+        if len(moving):
+            down = physics(moving, t_next)
+            if len(down):
+                F.alive[down] = False
+                F.t_landed[down] = t_next
+                record(t_next, down, landed_samples)
+                np.subtract.at(remaining, F.group[down], 1)
+        k += 1
+        if progress is not None and k % (10 * fast.PHYSICS_HZ) == 0:
+            now = time.perf_counter()
+            if now - last_report >= 5.0:
+                last_report = now
+                progress(f"  batch engine: t={t_next:.0f} s, {int(remaining.sum())} vehicles still flying in "
+                         f"{int(running.sum())}/{G} runs, {t_next / (now - wall0):.1f}x real time")
+    return _results(F, scenarios, seeds, samples, landed_samples, end_t, cnt, counters,
+                    (time.perf_counter() - wall0) / G)
+
+
+def _results(F: _Fleet, scenarios, seeds, samples, landed_samples, end_t, cnt, counters, wall_each) -> list[RunResult]:
+    # Samples in time order per vehicle: the 10 Hz records and the touchdown record merged.
+    allrec = sorted(samples + landed_samples, key=lambda x: x[0])
+    per: dict[int, list] = defaultdict(list)
+    for t, sel, cols in allrec:
+        for j, v in enumerate(sel.tolist()):
+            per[v].append((t, *(c[j] for c in cols)))
+    out = []
+    for g, (scen, seed) in enumerate(zip(scenarios, seeds)):
+        tracks = {}
+        for i, spec in enumerate(scen.vehicles):
+            v = g * F.size + i
+            veh = F.vehicles[v]
+            tr: Track = veh.track
+            rows = per.get(v, [])
+            if rows:
+                cols = list(zip(*rows))
+                tr.t_s.extend(cols[0])
+                for name, c in zip(("north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s"), cols[1:7]):
+                    getattr(tr, name).extend(float(x) for x in c)
+                tr.airborne.extend(int(x) for x in cols[7])
+                tr.wp_reached.extend(int(x) for x in cols[8])
+            if not math.isnan(F.t_landed[v]):
+                tr.t_landed_s = float(F.t_landed[v])
+            tracks[spec.id] = tr
+        c = {k: int(a[g]) for k, a in cnt.items()}
+        c.update(counters[g])
+        info = {**F.info[g], "timed_out": bool(any(F.alive[g * F.size + i] for i, s in enumerate(scen.vehicles)
+                                                    if not s.hover)),
+                "physics_hz": fast.PHYSICS_HZ, "control_hz": fast.CONTROL_HZ, "beacon_hz": fast.BEACON_HZ,
+                "telemetry_hz": fast.TELEMETRY_HZ, "batch_runs": F.groups}
+        out.append(RunResult(scen.name, "batch", seed, tracks, max(0.0, float(end_t[g])), wall_each, None, c, info))
+    return out

@@ -1,0 +1,210 @@
+"""The batch engine against the scalar references: its controller against tick.step on random
+states (random parameters: every ApfParams field perturbed, so a field the batch engine does
+not implement shows up here), its runs against the fast engine's tracks.
+
+The contract is 1e-9 m/s for commands and 1 cm for tracks; on this CPython the two engines
+agree bit for bit (the tests also report the largest difference seen)."""
+
+import dataclasses
+import math
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from apfd.core import tick
+from apfd.core.apf import ApfParams, ControllerMemory, Target
+from apfd.core.mission import Mission, Progress
+from apfd.core.presets import PRESETS, make_params
+from apfd.core.state import NeighborState, OwnState
+from apfd.sim import batch, fast, scenario
+
+REPO = Path(__file__).resolve().parents[1]
+COMMAND_TOL_M_S = 1e-9
+TRACK_TOL_M = 0.01
+
+
+def test_hypot_is_math_hypot_bit_for_bit():
+    rng = np.random.default_rng(3)
+    n = 5000
+    x = rng.normal(size=n) * rng.choice([1e-300, 1e-8, 1.0, 1e3, 1e150], n)
+    y = rng.normal(size=n) * rng.choice([0.0, 1e-3, 1.0, 1e5], n)
+    x[:4], y[:4] = [0.0, -0.0, math.inf, 3.0], [0.0, 5.0, math.nan, -4.0]
+    want = [math.hypot(a, b) for a, b in zip(x.tolist(), y.tolist())]
+    for from_n in (0, 10**9):  # the numpy algorithm and the math.hypot loop
+        old = batch._NUMPY_HYPOT_FROM
+        batch._NUMPY_HYPOT_FROM = from_n
+        try:
+            got = batch.hypot(x, y).tolist()
+        finally:
+            batch._NUMPY_HYPOT_FROM = old
+        assert [a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(got, want)] == [True] * n
+
+
+def random_params(rng: random.Random) -> ApfParams:
+    """A preset, then every field perturbed (features switched on and off at random)."""
+    base = make_params(rng.choice(sorted(PRESETS)))
+    values = {}
+    for f in dataclasses.fields(ApfParams):
+        v = getattr(base, f.name)
+        if f.type in ("bool", bool):
+            values[f.name] = rng.random() < 0.6
+        elif f.type in ("float", float):
+            if v == 0.0:
+                values[f.name] = rng.uniform(1.0, 40.0) if rng.random() < 0.6 else 0.0
+            else:
+                values[f.name] = v * rng.uniform(0.5, 2.0)
+        elif f.type in ("str", str):
+            values[f.name] = v
+        else:
+            raise AssertionError(f"ApfParams.{f.name}: type {f.type} the test does not perturb yet")
+    return ApfParams(**values)
+
+
+def random_case(rng: random.Random, vid: int):
+    params = random_params(rng)
+    own = OwnState(rng.uniform(-50, 50), rng.uniform(-50, 50), -rng.uniform(5, 15),
+                   rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-1, 1))
+    wps = tuple(Target(rng.uniform(-300, 300), rng.uniform(-300, 300), -rng.uniform(5, 15))
+                for _ in range(rng.randrange(4)))
+    if wps and rng.random() < 0.2:  # standing on a waypoint: the sequencer moves on
+        wps = (Target(own.north_m + 0.3, own.east_m, wps[0].down_m),) + wps[1:]
+    plan = Mission(wps, rng.choice([1.0, 3.0]))
+    t = rng.uniform(0, 100)
+    ids = sorted(rng.sample(range(1, 60), rng.randrange(13)))
+    neighbors = []
+    for sid in ids:
+        r = rng.choice([0.0, rng.uniform(0, 5), rng.uniform(5, 80), rng.uniform(80, 300)])
+        a = rng.uniform(0, 2 * math.pi)
+        neighbors.append(NeighborState(sid, own.north_m + r * math.cos(a), own.east_m + r * math.sin(a),
+                                       own.down_m + rng.choice([0.0, rng.uniform(-30, 30)]),
+                                       rng.uniform(-12, 12), rng.uniform(-12, 12), 0.0,
+                                       rng.choice([0.0, rng.uniform(0, 0.3), rng.uniform(0, 3)]),
+                                       rng.choice(["beacon", "noncoop", "adsb"])))
+    remembered = ids + [61, 62]  # memory about neighbours no longer passed is dropped
+    sides = tuple((sid, rng.choice([-1, 0, 1]), t - rng.uniform(0, 8)) for sid in remembered if rng.random() < 0.4)
+    gated = tuple((sid, t - rng.uniform(0, 6)) for sid in remembered if rng.random() < 0.4)
+    memory = ControllerMemory(None if rng.random() < 0.2 else t - rng.choice([0.1, 0.3]),
+                              (rng.uniform(-10, 10), rng.uniform(-10, 10)), sides, gated)
+    progress = Progress(rng.randrange(len(wps) + 1))
+    return tick.TickInput(t, own, tuple(neighbors), progress, memory), plan, params, vid
+
+
+def batch_inputs(cases):
+    inputs = [c[0] for c in cases]
+    nv = len(cases)
+    w = max([len(c[1].waypoints) for c in cases] + [1])
+    wp = np.zeros((3, nv, w))
+    for i, (_, plan, _, _) in enumerate(cases):
+        for k, t in enumerate(plan.waypoints):
+            wp[:, i, k] = (t.north_m, t.east_m, t.down_m)
+    plan = batch.Mission(wp[0], wp[1], wp[2], np.array([len(c[1].waypoints) for c in cases]),
+                         np.array([c[1].arrival_radius_m for c in cases]))
+    cols = {k: [] for k in batch.Pairs._fields}
+    for i, inp in enumerate(inputs):
+        sides = {s: (side, since) for s, side, since in inp.memory.sides}
+        gated = dict(inp.memory.gated)
+        for n in inp.neighbors:
+            held = sides.get(n.sender_id)
+            for k, v in (("owner", i), ("sender_id", n.sender_id), ("north_m", n.north_m), ("east_m", n.east_m),
+                         ("down_m", n.down_m), ("vn", n.vel_n_m_s), ("ve", n.vel_e_m_s), ("age_s", n.age_s),
+                         ("kind", batch.KIND_CODES[n.kind]), ("has_side", held is not None),
+                         ("side", held[0] if held else 0), ("side_since", held[1] if held else 0.0),
+                         ("gated_at", gated.get(n.sender_id, -math.inf))):
+                cols[k].append(v)
+    dtypes = {"owner": np.int64, "sender_id": np.int64, "kind": np.int64, "has_side": bool, "side": np.int8}
+    nb = batch.Pairs(**{k: np.array(v, dtype=dtypes.get(k, float)) for k, v in cols.items()})
+    own = batch.Own(*(np.array([getattr(inp.own, f) for inp in inputs])
+                      for f in ("north_m", "east_m", "down_m", "vel_n_m_s", "vel_e_m_s")))
+    last_t = np.array([math.nan if inp.memory.last_t_s is None else inp.memory.last_t_s for inp in inputs])
+    return (np.array([inp.t_s for inp in inputs]), own, np.array([c[3] for c in cases]),
+            np.array([inp.progress.index for inp in inputs]), plan, batch.Params.of([c[2] for c in cases]), last_t,
+            np.array([inp.memory.last_command[0] for inp in inputs]),
+            np.array([inp.memory.last_command[1] for inp in inputs]), nb)
+
+
+def test_commands_equal_tick_step_on_random_states():
+    rng = random.Random(13)
+    cases = [random_case(rng, vid) for vid in range(600)]
+    args = batch_inputs(cases)
+    out = batch.step_batch(*args)
+    nb = args[-1]
+    worst = 0.0
+    for i, (inp, plan, params, vid) in enumerate(cases):
+        ref = tick.step(inp, plan, params, vid)
+        got = (out.cmd_n[i], out.cmd_e[i], out.cmd_d[i])
+        want = (ref.command.north_m_s, ref.command.east_m_s, ref.command.down_m_s)
+        err = max(abs(a - b) for a, b in zip(got, want))
+        assert err <= COMMAND_TOL_M_S, f"case {i}: {got} != {want} ({params})"
+        worst = max(worst, err)
+        assert out.progress[i] == ref.progress.index and bool(out.mission_done[i]) == ref.mission_done
+        m = np.flatnonzero(nb.owner == i)
+        sides = tuple(sorted((int(nb.sender_id[k]), int(out.side[k]), float(out.side_since[k]))
+                             for k in m if out.has_side[k]))
+        gated = tuple(sorted((int(nb.sender_id[k]), float(out.gated_at[k])) for k in m if out.gated_at[k] > -math.inf))
+        assert sides == ref.memory.sides, f"case {i}: tie-break memory"
+        assert gated == ref.memory.gated, f"case {i}: gate memory"
+        assert (out.last_cmd_n[i], out.last_cmd_e[i]) == pytest.approx(ref.memory.last_command, abs=COMMAND_TOL_M_S)
+        assert out.gated_in[m].tolist() == [t.gated_in for t in ref.diagnostics.neighbors]
+        assert bool(out.caution[i]) == ref.diagnostics.caution
+    print(f"largest command difference over {len(cases)} random states: {worst:.3g} m/s")
+
+
+def _scenarios():
+    suite = sorted((REPO / "configs/scenarios/suite").glob("*.yaml"))
+    out = [(p.stem, scenario.load(p)) for p in suite]
+    for case, ttr in (("1", 15), ("2", 5), ("3", 25)):  # the paper's scenarios A and B, test cases 1-3
+        for key in ("head_on", "overtake"):
+            out.append((f"paper_{key}_{case}", scenario.load(REPO / f"configs/scenarios/{key}.yaml",
+                                                             (f"apf.time_to_react={ttr}",))))
+    faults = ("faults.gps_error_m=5", "faults.beacon_loss=0.3", "faults.beacon_delay_s=0.3",
+              "faults.beacon_duplicate=0.2", "faults.beacon_reorder=0.2")
+    out.append(("four_way_faults", scenario.load(REPO / "configs/scenarios/suite/four_way.yaml", faults)))
+    out.append(("circle_faults", scenario.load(REPO / "configs/scenarios/suite/circle.yaml", faults)))
+    return out
+
+
+def assert_tracks_close(name, a, b) -> float:
+    assert a.tracks.keys() == b.tracks.keys()
+    worst = 0.0
+    for vid, ta in a.tracks.items():
+        tb = b.tracks[vid]
+        assert list(ta.t_s) == list(tb.t_s), f"{name}, vehicle {vid}: sample times differ"
+        for f in ("north_m", "east_m", "down_m"):
+            d = float(np.max(np.abs(np.array(getattr(ta, f)) - np.array(getattr(tb, f))), initial=0.0))
+            assert d <= TRACK_TOL_M, f"{name}, vehicle {vid}: {f} off by {d} m"
+            worst = max(worst, d)
+        assert list(ta.wp_reached) == list(tb.wp_reached) and list(ta.airborne) == list(tb.airborne)
+        assert ta.t_landed_s == tb.t_landed_s, f"{name}, vehicle {vid}: landing time"
+    assert a.sim_time_s == b.sim_time_s
+    for key in ("beacons_sent", "deliveries", "lost", "duplicated", "reordered", "ticks", "neighbors_passed",
+                "neighbors_cut"):
+        assert a.counters.get(key) == b.counters.get(key), f"{name}: counter {key}"
+    return worst
+
+
+def test_suite_and_paper_tracks_match_the_fast_engine():
+    """Every encounter of the suite, the paper's scenarios and two fault-laden runs, flown as one
+    batch (independent groups) and each on the fast engine."""
+    named = _scenarios()
+    seeds = [3] * len(named)
+    results = batch.run_many([s for _, s in named], seeds)
+    worst = 0.0
+    for (name, s), seed, got in zip(named, seeds, results):
+        worst = max(worst, assert_tracks_close(name, fast.run(s, seed), got))
+    print(f"largest track difference over {len(named)} runs: {worst:.3g} m")
+
+
+def test_full_neighbour_tables_match(monkeypatch):
+    """Tables that fill up (new senders refused, timed-out ones evicted) follow NeighborTable."""
+    monkeypatch.setattr(fast, "MAX_NEIGHBORS", 3)
+    s = scenario.load(REPO / "configs/scenarios/suite/circle.yaml",
+                      ("faults.beacon_loss=0.5", "faults.beacon_delay_s=0.2", "faults.beacon_reorder=0.3"))
+    assert_tracks_close("circle, 3-sender tables", fast.run(s, 1), batch.run(s, 1))
+
+
+def test_refuses_parameters_it_does_not_implement(monkeypatch):
+    monkeypatch.setattr(batch, "SUPPORTED_FIELDS", batch.SUPPORTED_FIELDS - {"gate_fade_m"})
+    with pytest.raises(batch.UnsupportedParams, match="gate_fade_m"):
+        batch.run(scenario.load(REPO / "configs/scenarios/head_on.yaml"), 0)
