@@ -108,7 +108,7 @@ def batch_inputs(cases):
         for n in inp.neighbors:
             held = sides.get(n.sender_id)
             for k, v in (("owner", i), ("sender_id", n.sender_id), ("north_m", n.north_m), ("east_m", n.east_m),
-                         ("down_m", n.down_m), ("vn", n.vel_n_m_s), ("ve", n.vel_e_m_s), ("age_s", n.age_s),
+                         ("down_m", n.down_m), ("vn", n.vn_m_s), ("ve", n.ve_m_s), ("age_s", n.age_s),
                          ("kind", batch.KIND_CODES[n.kind]), ("has_side", held is not None),
                          ("side", held[0] if held else 0), ("side_since", held[1] if held else 0.0),
                          ("gated_at", gated.get(n.sender_id, -math.inf))):
@@ -116,7 +116,7 @@ def batch_inputs(cases):
     dtypes = {"owner": np.int64, "sender_id": np.int64, "kind": np.int64, "has_side": bool, "side": np.int8}
     nb = batch.Pairs(**{k: np.array(v, dtype=dtypes.get(k, float)) for k, v in cols.items()})
     own = batch.Own(*(np.array([getattr(inp.own, f) for inp in inputs])
-                      for f in ("north_m", "east_m", "down_m", "vel_n_m_s", "vel_e_m_s")))
+                      for f in ("north_m", "east_m", "down_m", "vn_m_s", "ve_m_s")))
     last_t = np.array([math.nan if inp.memory.last_t_s is None else inp.memory.last_t_s for inp in inputs])
     return (np.array([inp.t_s for inp in inputs]), own, np.array([c[3] for c in cases]),
             np.array([inp.progress.index for inp in inputs]), plan, batch.Params.of([c[2] for c in cases]), last_t,
@@ -134,7 +134,7 @@ def test_commands_equal_tick_step_on_random_states():
     for i, (inp, plan, params, vid) in enumerate(cases):
         ref = tick.step(inp, plan, params, vid)
         got = (out.cmd_n[i], out.cmd_e[i], out.cmd_d[i])
-        want = (ref.command.north_m_s, ref.command.east_m_s, ref.command.down_m_s)
+        want = (ref.command.vn_m_s, ref.command.ve_m_s, ref.command.vd_m_s)
         err = max(abs(a - b) for a, b in zip(got, want))
         assert err <= COMMAND_TOL_M_S, f"case {i}: {got} != {want} ({params})"
         worst = max(worst, err)
@@ -162,6 +162,9 @@ def _scenarios():
               "faults.beacon_duplicate=0.2", "faults.beacon_reorder=0.2")
     out.append(("four_way_faults", scenario.load(REPO / "configs/scenarios/suite/four_way.yaml", faults)))
     out.append(("circle_faults", scenario.load(REPO / "configs/scenarios/suite/circle.yaml", faults)))
+    out.append(("overtake_delayed_climbing", scenario.load(
+        REPO / "configs/scenarios/suite/overtake.yaml",
+        ("vehicles.1.start_delay_s=4", "vehicles.1.altitude_m=20", "vehicles.1.start_altitude_m=30"))))
     return out
 
 

@@ -438,7 +438,6 @@ class _Fleet:
         self.groups = g_n = len(scenarios)
         V = g_n * size
         self.vp = vparams
-        speed_bound = vparams.WPNAV_SPEED
         self.specs: list = [None] * V
         vehicles: list[fast._Vehicle | None] = [None] * V
         self.limit_s = np.zeros(g_n)
@@ -453,23 +452,11 @@ class _Fleet:
         for g, (scen, seed) in enumerate(zip(scenarios, seeds)):
             f = scen.faults
             self.limit_s[g] = max_time_s or scen.max_time_s or 3.0 * fast.estimate_time_s(scen)
-            rng = random.Random(seed)
             self.seed_key[g] = np.uint64(fast._mix64(seed & fast._M64))
-            group = []
-            for i, spec in enumerate(scen.vehicles):
-                v = fast._Vehicle(spec, scen.params_for(spec), scen.altitude_m, vparams, f.gps_error_m, seed,
-                                  rng, f.clock_offset_s, i, speed_bound, cutoff)
+            group, cut_on, deliver_r = fast.setup(scen, seed, vparams, cutoff)
+            for i, (spec, v) in enumerate(zip(scen.vehicles, group)):
                 vehicles[g * size + i] = v
                 self.specs[g * size + i] = spec
-                group.append(v)
-            delay_max_s = f.beacon_delay_s + (fast.REORDER_DELAY_S[1] if f.beacon_reorder > 0 else 0.0)
-            if delay_max_s + 1.0 / fast.BEACON_HZ >= fast.NEIGHBOR_TIMEOUT_S:
-                for v in group:
-                    v.cutoff.enabled = False
-            cut_on = all(v.cutoff.enabled for v in group)
-            reach_max = max((v.cutoff.reach_max_m for v in group if v.avoid and not v.hover), default=0.0)
-            deliver_r = (fast._delivery_radius_m(reach_max, speed_bound, f.gps_error_m, delay_max_s)
-                         if cut_on else math.inf)
             self.cut_on[g] = cut_on
             self.deliver_r2[g] = deliver_r * deliver_r
             self.loss[g], self.dup[g], self.reorder[g] = f.beacon_loss, f.beacon_duplicate, f.beacon_reorder
@@ -493,6 +480,7 @@ class _Fleet:
         self.id = col(lambda v: v.id, np.int64, -1)
         self.avoid = col(lambda v: v.avoid, bool, False)
         self.hover = col(lambda v: v.hover, bool, False)
+        self.start_s = col(lambda v: v.start_s, float, math.inf)  # its daemon starts the mission then
         self.receiver = present & self.avoid & ~self.hover
         self.noncoop = ~(self.avoid & ~self.hover)  # what a receiver learns from the beacon
         self.tel_phase = col(lambda v: v.tel_phase, np.int64)
@@ -892,7 +880,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
             send(senders, k)
         deliver(k, t)
         if k >= 0:
-            tick = np.flatnonzero(live & ctl_m[k % fast.CTL_STEPS] & ~F.hover & ~F.landing)
+            tick = np.flatnonzero(live & ctl_m[k % fast.CTL_STEPS] & ~F.hover & ~F.landing & (t >= F.start_s))
             if len(tick):
                 control(tick, t)
         t_next = (k + 1) / fast.PHYSICS_HZ

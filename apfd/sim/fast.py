@@ -325,6 +325,32 @@ def estimate_time_s(scenario: Scenario) -> float:
 # --------------------------------------------------------------------------------------
 # The run
 
+def setup(scenario: Scenario, seed: int, vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS,
+          cutoff: bool = True, arrival_radius_m: float | None = None) -> tuple[list[_Vehicle], bool, float]:
+    """The run's vehicles (phases and GPS errors drawn from ``seed`` in scenario order), whether
+    the cutoff is on, and the beacon delivery radius (the batch engine starts from this too)."""
+    f = scenario.faults
+    rng = random.Random(seed)
+    speed_bound = vehicle_params.WPNAV_SPEED  # the model never flies faster horizontally
+    vehicles: list[_Vehicle] = []
+    for i, spec in enumerate(scenario.vehicles):
+        v = _Vehicle(spec, scenario.params_for(spec), scenario.altitude_for(spec), scenario.start_altitude_for(spec),
+                     vehicle_params, f.gps_error_m, seed,
+                     rng, f.clock_offset_s, i, speed_bound, cutoff)
+        if arrival_radius_m is not None:
+            v.plan = dataclasses.replace(v.plan, arrival_radius_m=arrival_radius_m)
+        vehicles.append(v)
+    delay_max_s = f.beacon_delay_s + (REORDER_DELAY_S[1] if f.beacon_reorder > 0 else 0.0)
+    if delay_max_s + 1.0 / BEACON_HZ >= NEIGHBOR_TIMEOUT_S:
+        # The cutoff's proof assumes the newest beacon always arrives within the timeout.
+        for v in vehicles:
+            v.cutoff.enabled = False
+    cut_on = all(v.cutoff.enabled for v in vehicles)
+    reach_max = max((v.cutoff.reach_max_m for v in vehicles if v.avoid and not v.hover), default=0.0)
+    deliver_r = _delivery_radius_m(reach_max, speed_bound, f.gps_error_m, delay_max_s) if cut_on else math.inf
+    return vehicles, cut_on, deliver_r
+
+
 def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | None = None,
         max_time_s: float | None = None, cutoff: bool = True,
         vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS,
@@ -340,30 +366,14 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
     wall0 = time.perf_counter()
     f = scenario.faults
     limit_s = max_time_s or scenario.max_time_s or 3.0 * estimate_time_s(scenario)
-    rng = random.Random(seed)
     seed_key = _mix64(seed & _M64)
     speed_bound = vehicle_params.WPNAV_SPEED  # the model never flies faster horizontally
-    vehicles: list[_Vehicle] = []
-    for i, spec in enumerate(scenario.vehicles):
-        v = _Vehicle(spec, scenario.params_for(spec), scenario.altitude_for(spec), scenario.start_altitude_for(spec),
-                     vehicle_params, f.gps_error_m, seed,
-                     rng, f.clock_offset_s, i, speed_bound, cutoff)
-        if arrival_radius_m is not None:
-            v.plan = dataclasses.replace(v.plan, arrival_radius_m=arrival_radius_m)
-        vehicles.append(v)
+    vehicles, cut_on, deliver_r = setup(scenario, seed, vehicle_params, cutoff, arrival_radius_m)
     for v in vehicles:
         v.sample_telemetry()
     # What a receiver learns from the beacon's PILOT ("not avoiding") flag, as the daemon does.
     kind_of = {v.id: "beacon" if v.avoid and not v.hover else "noncoop" for v in vehicles}
-
     delay_max_s = f.beacon_delay_s + (REORDER_DELAY_S[1] if f.beacon_reorder > 0 else 0.0)
-    if delay_max_s + 1.0 / BEACON_HZ >= NEIGHBOR_TIMEOUT_S:
-        # The cutoff's proof assumes the newest beacon always arrives within the timeout.
-        for v in vehicles:
-            v.cutoff.enabled = False
-    cut_on = all(v.cutoff.enabled for v in vehicles)
-    reach_max = max((v.cutoff.reach_max_m for v in vehicles if v.avoid and not v.hover), default=0.0)
-    deliver_r = _delivery_radius_m(reach_max, speed_bound, f.gps_error_m, delay_max_s) if cut_on else math.inf
     deliver_r2 = deliver_r * deliver_r
     cell_m = deliver_r + 2.0 * speed_bound * GRID_STEPS * DT_S * 2.0 if cut_on else math.inf
     use_grid = cut_on and len(vehicles) > 16
