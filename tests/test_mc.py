@@ -132,14 +132,18 @@ def test_samples_stay_within_the_model_and_cover_it(default_model):
         assert f["n_vehicles"] in counts and len(e.scenario.vehicles) == f["n_vehicles"]
         assert 0 <= f["crossing_angle_deg"] <= 180
         assert 0 <= f["miss_distance_m"] <= 40
-        assert 22 <= f["time_to_cpa_s"] <= m.max_time_to_cpa_s
+        assert 18 <= f["time_to_cpa_s"] <= m.max_time_to_cpa_s
         assert f["min_start_separation_m"] >= m.min_start_separation_m
         assert 0 <= f["beacon_loss"] <= 0.5 and 0 <= f["gps_error_m"] <= 5
         own = e.scenario.vehicles[0]
-        assert own.avoid and not own.hover and 4 <= own.v_max <= 10
+        assert own.avoid and not own.hover and 5 <= own.v_max <= 10
         for v in e.scenario.vehicles:
-            assert v.hover or 4 <= v.v_max <= 10
+            assert v.hover or 5 <= v.v_max <= 10
         angles.append(f["crossing_angle_deg"])
+        if not f["neighbouring_destination"]:
+            dests = [v.waypoints[-1] for v in e.scenario.vehicles if not v.hover]
+            assert all(math.dist((a.north, a.east), (b.north, b.east)) >= m.min_destination_separation_m
+                       for k, a in enumerate(dests) for b in dests[k + 1:]), e.index
     # Every part of the ranges is reached, in about the model's proportions.
     assert min(angles) < 10 and max(angles) > 170
     pairs = sum(e.factors["n_vehicles"] == 2 for e in encs) / len(encs)

@@ -82,6 +82,7 @@ _SCALARS: dict[str, tuple[float, float, float, str]] = {
     "separation_m": (15.0, 0.1, 500.0, "m"),
     "min_start_separation_m": (60.0, 0.0, 2000.0, "m"),
     "leg_after_cpa_m": (80.0, 1.0, 2000.0, "m"),
+    "min_destination_separation_m": (50.0, 0.0, 2000.0, "m"),
     "max_time_to_cpa_s": (90.0, 5.0, 600.0, "s"),
 }
 FACTOR_KEYS = tuple(f"{s}.{k}" for s, fs in _FACTORS.items() for k in fs)
@@ -100,6 +101,7 @@ class EncounterModel:
     separation_m: float
     min_start_separation_m: float
     leg_after_cpa_m: float
+    min_destination_separation_m: float
     max_time_to_cpa_s: float
     raw: dict[str, Any]
 

@@ -15,6 +15,10 @@ Geometry (north-up, metres, the own vehicle is vehicle 0 and always avoids):
   vehicle on) it is ``miss_distance_m`` from the own vehicle, across their relative velocity;
 * every route ends ``leg_after_cpa_m`` past its CPA point (past ``d0``, so the CPA is flown
   at full speed), or, for a neighbouring destination, ``gap_m`` from the own destination;
+  an intruder whose destination would otherwise fall within ``min_destination_separation_m``
+  of an earlier vehicle's flies on past its CPA in 25 m steps until it does not (overtaking
+  on the same course would else always end in neighbouring destinations: that case is
+  its own factor, ``destinations.neighbouring``);
 * a vehicle with a start delay hovers that long first, its start moved up accordingly;
 * a hovering intruder holds its CPA point; a non-cooperative one beacons but does not avoid;
 * starts are placed so that, accelerating from a hover, each vehicle is at its CPA point on
@@ -35,7 +39,6 @@ from typing import Any
 
 import numpy as np
 
-from apfd.core.presets import make_params
 from apfd.mc.model import Dist, EncounterModel
 from apfd.sim import scenario as scenario_mod
 from apfd.sim.model import DEFAULT_PARAMS
@@ -47,7 +50,8 @@ MAX_ATTEMPTS = 20
 _ACCEL_M_S2 = DEFAULT_PARAMS.WPNAV_ACCEL
 _VEL_TC_S = DEFAULT_PARAMS.vel_tc_s
 _MIN_ALTITUDE_M = 5.0
-_D0_M = make_params("paper").d0
+_LEG_STEP_M = 25.0
+_MAX_LEG_EXTENSION_M = 250.0
 
 
 @dataclass(frozen=True)
@@ -178,6 +182,7 @@ def _geometry(m: EncounterModel, t_cpa: float, speeds: list[float], base_alt: fl
     alt0 = base_alt
     vehicles = [_vehicle(0, own_start, own_dest, v0, alt0, climbs[0], avoid=True)]
     starts = [own_start]
+    dests = [own_dest]
     for j, it in enumerate(intr, 1):
         v = speeds[j]
         tj = max(1.0, t_cpa + it["jitter"])
@@ -201,7 +206,13 @@ def _geometry(m: EncounterModel, t_cpa: float, speeds: list[float], base_alt: fl
             start = (dest[0] - cn * (leg + run_m), dest[1] - ce * (leg + run_m))
         else:
             start = (cpa[0] - cn * run_m, cpa[1] - ce * run_m)
-            dest = (cpa[0] + cn * leg, cpa[1] + ce * leg)
+            leg_j = leg
+            dest = (cpa[0] + cn * leg_j, cpa[1] + ce * leg_j)
+            while leg_j < leg + _MAX_LEG_EXTENSION_M and \
+                    min(math.dist(dest, d) for d in dests) < m.min_destination_separation_m:
+                leg_j += _LEG_STEP_M  # only drawn neighbours land close together (see the module doc)
+                dest = (cpa[0] + cn * leg_j, cpa[1] + ce * leg_j)
+        dests.append(dest)
         vehicles.append(_vehicle(j, start, dest, v, alt, climbs[j], avoid=not it["noncoop"], delay=delay))
         starts.append(start)
     sep = min(math.dist(a, b) for i, a in enumerate(starts) for b in starts[i + 1:])

@@ -28,22 +28,26 @@ geometry:
   # closest point of approach (m): 0 = a collision course. Beyond 40 m no preset needs to act much.
   miss_distance_m: [0, 40]
   # From the start to the own vehicle's unmitigated CPA (s).
-  time_to_cpa_s: [22, 32]
+  time_to_cpa_s: [18, 26]
   # The third vehicle on: its own CPA time, this much after the own vehicle's (s).
   cpa_jitter_s: [-6, 6]
 
 # Encounters whose vehicles would start closer than this are first stretched in time
 # (time_to_cpa_s x 1.5 per step, up to max_time_to_cpa_s), then drawn again (m, s).
-min_start_separation_m: 60
-max_time_to_cpa_s: 90
+min_start_separation_m: 50
+max_time_to_cpa_s: 60
 # Every route ends this far past its CPA point (m): past d0 (58 m), so the CPA is flown at
 # full speed, and no longer (legs cost simulated time).
-leg_after_cpa_m: 70
+leg_after_cpa_m: 65
+# Destinations of different vehicles are at least this far apart (m), except where drawn
+# as neighbouring (destinations.neighbouring below): an intruder whose destination would
+# fall closer flies on past its CPA (25 m steps). Above safe's 40 m reaction radius.
+min_destination_separation_m: 50
 
 speeds:
   # Each vehicle's v_max, which is also its cruise speed (eq. 1 beyond d0) (m/s).
-  # Intruder / own speed ratios therefore range 0.4 .. 2.5.
-  v_max_m_s: [4, 10]
+  # Intruder / own speed ratios therefore range 0.5 .. 2.
+  v_max_m_s: [5, 10]
 
 altitude:
   # The own vehicle's mission altitude (m above the origin).
@@ -67,7 +71,7 @@ destinations:
   # Probability that an intruder's destination is near the own one (neighbouring landing
   # spots: the swarm returning home), gap_m away in a random direction (m).
   neighbouring: 0.05
-  gap_m: [0, 20]
+  gap_m: [0, 40]
 
 # One draw per encounter, the same for every vehicle (see apfd.sim.scenario.Faults).
 faults:
