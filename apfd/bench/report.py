@@ -143,6 +143,10 @@ def targets(parts: dict[str, Any]) -> list[dict]:
         add("(6) stack engine, largest real-time swarm", ">= 32 vehicles", f"{s['largest_passing']} vehicles"
             + (f" ({extra} if the machine-bound sizes count)" if extra > s["largest_passing"] else ""),
             s["largest_passing"] >= 32)
+    if parts.get("mc"):
+        from apfd.bench import mc
+        for name, wanted, value, met in mc.targets(parts["mc"]):
+            add(name, wanted, value, met)
     a = parts.get("airtime")
     if a:
         add("(7) vehicles per 6 Mb/s channel at 5 Hz", "(computed)", ", ".join(
@@ -251,6 +255,9 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
                     [[str(a["mpdu_b"]), f"{a['ppdu_us']:g}", f"{a['channel_time_per_frame_us']:g}",
                       _pct(a["per_vehicle_channel_share"], 3),
                       ", ".join(f"{v} at {k}" for k, v in a["vehicles"].items())]]))
+    if parts.get("mc"):
+        from apfd.bench import mc
+        out.append(mc.table(parts["mc"]))
     return out
 
 
@@ -397,6 +404,11 @@ NOTES: dict[str, list[str]] = {
           "cores; 'machine busy' is the whole machine (other work included). Sizes double, then",
           "bisect, within a wall-time budget. The fast-engine column is the same scenario on the",
           "fast engine: a loss of separation there too would be the controller's, not the machine's."],
+    "8": ["apfd-mc on configs/mc/default.yaml: every encounter flown with off, paper and safe on the",
+          "fast engine. 'Per core-s' counts this process's CPU time, so other load does not count;",
+          "the Dask rows are wall time (1 and 2 worker processes on the same encounters), so their",
+          "ratio, the scaling efficiency, is only as good as the machine's free cores (load average",
+          "beside it). 'Workers busy': run time inside the workers over workers x wall time."],
 }
 
 AIRTIME_NOTES = [

@@ -230,7 +230,7 @@ def _main(args: argparse.Namespace) -> int:
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     executor = None
     interrupted = False
-    t0 = time.monotonic()
+    t0 = t_ready = time.monotonic()
     busy_s = 0.0
     try:
         if args.workers == 0:
@@ -238,6 +238,7 @@ def _main(args: argparse.Namespace) -> int:
         else:
             executor = _Dask(args.workers, args.scheduler)
             n_workers = executor.n_workers
+        t_ready = time.monotonic()  # the cluster is up: from here on the encounters are flown
         batch = _batch_size(args.batch, len(jobs), len(presets), n_workers)
         batches = plan_batches(jobs, batch)
         where = (f"scheduler {args.scheduler}" if args.scheduler else
@@ -261,6 +262,7 @@ def _main(args: argparse.Namespace) -> int:
             except Exception:  # noqa: BLE001 - shutting down after Ctrl-C: the rows are on disk already
                 pass
     wall = time.monotonic() - t0
+    flying = time.monotonic() - t_ready
     if interrupted:
         print(f"\napfd-mc: interrupted; what finished is in {out / RESULTS}: continue with --resume",
               file=sys.stderr)
@@ -270,9 +272,10 @@ def _main(args: argparse.Namespace) -> int:
     summary["run"] = {
         "model": str(args.model), "seed": args.seed, "presets": presets, "encounters_requested": args.encounters,
         "flown_now": len(jobs), "runs_now": runs, "workers": n_workers, "wall_s": round(wall, 2),
-        "run_cpu_s": round(busy_s, 2),
-        "encounter_runs_per_core_s": round(runs / busy_s, 3) if busy_s > 0 else None,
-        "worker_utilisation": round(busy_s / (n_workers * wall), 3) if wall > 0 and jobs else None,
+        "startup_s": round(wall - flying, 2), "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2),
+        "encounter_runs_per_s": round(runs / flying, 3) if flying > 0 else None,
+        "encounter_runs_per_busy_s": round(runs / busy_s, 3) if busy_s > 0 else None,
+        "worker_utilisation": round(busy_s / (n_workers * flying), 3) if flying > 0 and jobs else None,
         "out": str(out),
     }
     print(format_summary(summary))
@@ -305,9 +308,10 @@ def format_summary(s: dict[str, Any]) -> str:
             f"{p['noncooperative']['los']:>5}/{p['noncooperative']['encounters']:<6} {rr_text:>28}")
     r = s.get("run")
     if r:
-        lines.append(f"flown now: {r['flown_now']} encounters, {r['runs_now']} runs in {r['wall_s']:.1f} s on "
-                     f"{r['workers']} worker(s): {_f(r['encounter_runs_per_core_s'], '.2f')} encounter-runs per "
-                     f"core-second, workers busy {_f(r['worker_utilisation'], '.1%')}")
+        lines.append(f"flown now: {r['flown_now']} encounters, {r['runs_now']} runs in {r['flying_wall_s']:.1f} s "
+                     f"(+{r['startup_s']:.1f} s start-up) on {r['workers']} worker(s): "
+                     f"{_f(r['encounter_runs_per_s'], '.2f')} encounter-runs/s, workers busy "
+                     f"{_f(r['worker_utilisation'], '.1%')}")
     return "\n".join(lines)
 
 

@@ -1,0 +1,92 @@
+"""Monte Carlo throughput (issue 15): encounter-runs per core-second, and Dask's scaling 1 -> 2.
+
+* serial: encounters of the default model flown in this process (``run_batch``), timed by
+  this process's CPU time, so another developer's load on the machine does not count;
+* Dask: the same encounters through ``apfd-mc``'s executor on a LocalCluster of 1 and then
+  2 worker processes (fresh results directories), by wall time. Scaling efficiency =
+  throughput(2) / (2 x throughput(1)); on a shared machine it measures the machine's free
+  cores as much as Dask, so the load average goes beside it. ``utilisation`` is the workers'
+  busy time over workers x wall time: what Dask's scheduling, the batch round trips and the
+  ends of the run cost.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from apfd.mc import model as model_mod
+from apfd.mc.runner import run_batch
+
+__all__ = ["measure", "table", "targets"]
+
+REPO = Path(__file__).resolve().parents[2]
+MODEL = REPO / "configs/mc/default.yaml"
+PRESETS = ("off", "paper", "safe")
+
+
+def _dask_run(encounters: int, workers: int, seed: int) -> dict[str, Any]:
+    from apfd.mc import cli
+    import contextlib
+    import io
+    import json
+    with tempfile.TemporaryDirectory(prefix="apfd-bench-mc-") as tmp, contextlib.redirect_stdout(io.StringIO()):
+        summary_path = Path(tmp) / "summary.json"
+        t0 = time.perf_counter()
+        rc = cli.main([str(MODEL), "--encounters", str(encounters), "--seed", str(seed), "--workers", str(workers),
+                       "--out", str(Path(tmp) / "out"), "--json", str(summary_path), "--quiet"])
+        wall = time.perf_counter() - t0
+        if rc != 0:
+            raise RuntimeError(f"apfd-mc exited {rc}")
+        run = json.loads(summary_path.read_text())["run"]
+    runs = run["runs_now"]
+    return {"workers": workers, "encounters": encounters, "runs": runs, "wall_s": wall,
+            "run_wall_s": run["flying_wall_s"], "startup_s": run["startup_s"],
+            "runs_per_s": run["encounter_runs_per_s"], "utilisation": run["worker_utilisation"],
+            "load_average": os.getloadavg()}
+
+
+def measure(encounters: int = 24, serial_encounters: int = 16, seed: int = 99,
+            progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+    m = model_mod.load(MODEL)
+    jobs = [(i, PRESETS, None) for i in range(serial_encounters)]
+    c0, t0 = time.process_time(), time.perf_counter()
+    rows = run_batch(m, seed, jobs)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    sim_s = sum(r["sim_s"] for r in rows)
+    serial = {"encounters": serial_encounters, "runs": len(rows), "cpu_s": cpu, "wall_s": wall,
+              "runs_per_core_s": len(rows) / cpu, "sim_s_per_run": sim_s / len(rows),
+              "per_preset_cpu_share": {p: sum(r["wall_s"] for r in rows if r["preset"] == p) / wall for p in PRESETS}}
+    progress(f"  serial: {serial['runs_per_core_s']:.2f} encounter-runs per core-second")
+    one = _dask_run(encounters, 1, seed)
+    progress(f"  dask, 1 worker: {one['runs_per_s']:.2f} runs/s")
+    two = _dask_run(encounters, 2, seed)
+    progress(f"  dask, 2 workers: {two['runs_per_s']:.2f} runs/s")
+    return {"model": str(MODEL.relative_to(REPO)), "presets": list(PRESETS), "serial": serial, "dask": [one, two],
+            "scaling_efficiency_1_to_2": two["runs_per_s"] / (2.0 * one["runs_per_s"]),
+            "encounters_per_hour_2_cores": 3600.0 * 2 * serial["runs_per_core_s"] / len(PRESETS)}
+
+
+def table(p: dict[str, Any]) -> tuple[str, list[str], list[list[str]]]:
+    s = p["serial"]
+    rows = [["serial (this process, CPU time)", "1", str(s["runs"]), f"{s['cpu_s']:.1f} CPU s",
+             f"{s['runs_per_core_s']:.2f} per core-s", "-", "-"]]
+    for d in p["dask"]:
+        rows.append(["Dask LocalCluster", str(d["workers"]), str(d["runs"]),
+                     f"{d['run_wall_s']:.1f} s (+{d['startup_s']:.1f} s start-up)",
+                     f"{d['runs_per_s']:.2f} per s", f"{d['utilisation']:.0%}" if d["utilisation"] else "-",
+                     f"{d['load_average'][0]:.1f}"])
+    return (f"8. Monte Carlo throughput ({p['model']}, presets {', '.join(p['presets'])}; scaling 1 -> 2 workers "
+            f"{p['scaling_efficiency_1_to_2']:.0%})",
+            ["executor", "workers", "encounter-runs", "time", "throughput", "workers busy", "load avg"], rows)
+
+
+def targets(p: dict[str, Any]) -> list[tuple[str, str, str, bool | None]]:
+    eff = p["scaling_efficiency_1_to_2"]
+    per_hour = p["encounters_per_hour_2_cores"]
+    return [("(15) Dask scaling efficiency, 1 -> 2 workers", ">= 85 %", f"{eff:.0%}", eff >= 0.85),
+            ("(15) encounters x 3 presets per hour on 2 free cores", ">= 20 000", f"{per_hour:,.0f}",
+             per_hour >= 20_000)]
