@@ -28,10 +28,12 @@ from typing import Final
 from apfd.core.beacon import Beacon
 
 __all__ = ["APFD_ICAO_BASE", "APFD_ICAO_LAST", "icao_of", "is_apfd_icao", "sender_of", "callsign_of",
-           "heading_cdeg", "adsb_fields", "AdsbSchedule"]
+           "heading_cdeg", "adsb_fields", "beacon_adsb_fields", "AdsbSchedule", "ADSB_ID_BASE"]
 
 APFD_ICAO_BASE: Final = 0xF10000
 APFD_ICAO_LAST: Final = APFD_ICAO_BASE + 0xFFFF
+# In the controller, ADS-B traffic is neighbour id ADSB_ID_BASE + ICAO: above every beacon sender id.
+ADSB_ID_BASE: Final = 1_000_000
 
 # MAVLink enums (common.xml), by value so this module needs no pymavlink.
 ALTITUDE_GEOMETRIC: Final = 1  # ADSB_ALTITUDE_TYPE_GEOMETRIC: GPS altitude (AMSL), as beacons carry
@@ -65,9 +67,10 @@ def heading_cdeg(vel_n_m_s: float, vel_e_m_s: float) -> int:
     return round(math.degrees(math.atan2(vel_e_m_s, vel_n_m_s)) * 100) % 36000
 
 
-def adsb_fields(beacon: Beacon, age_s: float) -> dict[str, int | str]:
-    """ADSB_VEHICLE field values (MAVLink names and units) for one neighbour's beacon."""
-    vn, ve, vd = beacon.vel_ned_m_s
+def adsb_fields(icao_address: int, callsign: str, lat_deg: float, lon_deg: float, alt_m: float,
+                vel_ned_m_s: tuple[float, float, float], age_s: float) -> dict[str, int | str]:
+    """ADSB_VEHICLE field values (MAVLink names and units)."""
+    vn, ve, vd = vel_ned_m_s
     speed = math.hypot(vn, ve)
     flags = FLAG_COORDS | FLAG_ALTITUDE | FLAG_VELOCITY | FLAG_CALLSIGN | FLAG_VERTICAL_VELOCITY
     heading = 0
@@ -75,20 +78,26 @@ def adsb_fields(beacon: Beacon, age_s: float) -> dict[str, int | str]:
         flags |= FLAG_HEADING
         heading = heading_cdeg(vn, ve)
     return {
-        "ICAO_address": icao_of(beacon.sender_id),
-        "lat": round(beacon.lat_deg * 1e7),
-        "lon": round(beacon.lon_deg * 1e7),
+        "ICAO_address": icao_address,
+        "lat": round(lat_deg * 1e7),
+        "lon": round(lon_deg * 1e7),
         "altitude_type": ALTITUDE_GEOMETRIC,
-        "altitude": round(beacon.alt_m * 1000),  # mm
+        "altitude": round(alt_m * 1000),  # mm
         "heading": heading,  # cdeg
         "hor_velocity": min(65535, round(speed * 100)),  # cm/s
         "ver_velocity": max(-32767, min(32767, round(-vd * 100))),  # cm/s, up positive
-        "callsign": callsign_of(beacon.sender_id),
+        "callsign": callsign,
         "emitter_type": EMITTER_UAV,
         "tslc": max(0, min(255, int(age_s))),  # s since last communication
         "flags": flags,
         "squawk": 0,
     }
+
+
+def beacon_adsb_fields(beacon: Beacon, age_s: float) -> dict[str, int | str]:
+    """ADSB_VEHICLE for one neighbour's latest beacon."""
+    return adsb_fields(icao_of(beacon.sender_id), callsign_of(beacon.sender_id), beacon.lat_deg, beacon.lon_deg,
+                       beacon.alt_m, beacon.vel_ned_m_s, age_s)
 
 
 @dataclass

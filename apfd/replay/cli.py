@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Callable
 
 from apfd import config as config_mod
-from apfd.replay import plots, report, tlog
+from apfd.replay import export, plots, report, tlog
 from apfd.replay.flights import ReplayError, counterfactual_params, group_logs, recorded_params, replay_run
 from apfd.replay.progress import ProgressBar
 
@@ -51,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON ('-' for stdout)")
     p.add_argument("--plot", metavar="DIR", help="write trajectory, speed and distance PNGs here")
     p.add_argument("--csv", metavar="FILE", help="write one row per tick (recorded vs counterfactual)")
+    p.add_argument("--export", metavar="FORMAT", choices=sorted(export.EXPORTERS),
+                   help=f"flight logs only: convert instead of replaying; one of {', '.join(sorted(export.EXPORTERS))} "
+                        "(tlog: Mission Planner, MAVExplorer, QGC; csv: spreadsheets, pandas)")
+    p.add_argument("--output", metavar="PATH", help="with --export: the file (one run) or an existing directory "
+                   "(default: <run>.<format> in the current directory)")
     p.add_argument("--target", choices=("none", "last"), default="none",
                    help=".tlog only: the mission target apfd is given (none: hover, so the command "
                         "is pure avoidance; last: each vehicle's final position)")
@@ -87,6 +92,10 @@ def run_flightlogs(args: argparse.Namespace, paths: list[str]) -> int:
     runs = group_logs(paths)
     if not runs:
         raise ReplayError("no flight log with a start record among the files given")
+    if args.export:
+        for res in export.export(runs, args.export, args.output):
+            print(f"apfd-replay: wrote {res.path} ({res.ticks} ticks, {res.rows} {'frames' if args.export == 'tlog' else 'rows'})")
+        return EXIT_OK
     cf = counterfactual_params(recorded_params(runs[0].start), args.set) if args.set else None
     bar = _progress_for(args, sum(r.size_bytes for r in runs))
     reps = []
@@ -151,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         if tlogs and logs:
             raise ReplayError("give either apfd flight logs or .tlog files, not both at once")
         if tlogs:
+            if args.export:
+                raise ReplayError("--export converts apfd flight logs (*.jsonl); a .tlog is already a tlog")
             return run_tlogs(args, tlogs)
         return run_flightlogs(args, logs)
     except ReplayError as exc:

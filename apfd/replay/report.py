@@ -124,8 +124,9 @@ def format_tlog(doc: dict[str, Any]) -> str:
             lines.append(f"      ... {len(a['avoiding_intervals']) - 8} more")
     lines.append("pairs (both airborne):")
     for p in doc["pairs"]:
+        seen = f"  (as {p['seen_by']} reported {p['b']}: ADSB_VEHICLE)" if p.get("seen_by") is not None else ""
         lines.append(f"  {p['a']:>3} - {p['b']:<3} min 3-D {f(p['min_distance_m'])} m at t+{f(p['t_min_s'], 1)} s, "
-                     f"horizontal {f(p['min_horizontal_m'])} m")
+                     f"horizontal {f(p['min_horizontal_m'])} m{seen}")
     lines.append(f"min separation {f(doc['min_separation_m'])} m")
     return "\n".join(lines)
 

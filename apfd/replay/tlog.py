@@ -15,7 +15,9 @@ What is reconstructed, from ``GLOBAL_POSITION_INT`` only:
   positions in NED about the first position in the logs;
 * separations: per pair, the minimum 3-D and horizontal distance while both are airborne,
   between samples too (straight lines between samples, exact closest approach), and the
-  distance over time;
+  distance over time; and per vehicle, to each apfd neighbour it reported as ADSB_VEHICLE
+  (apfd's ICAO block: what ``apfd-replay LOG --export tlog`` writes, and what an apfd
+  vehicle sends its ground station) while the reporter is airborne (``seen_by``);
 * what apfd would have commanded, per vehicle, at ``rate_hz`` while it is airborne: its own
   state is its latest sample (as the daemon's telemetry cache holds it), its neighbours the
   other vehicles' latest samples with their ages (up to ``neighbor_timeout_s``, as the
@@ -41,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from apfd.core import tick
+from apfd.core import adsb, tick
 from apfd.core.apf import ApfParams, ControllerMemory, Target
 from apfd.core.geo import GeoOrigin
 from apfd.core.mission import Mission, Progress
@@ -222,6 +224,7 @@ class Pair:
     t_min_s: float | None  # since the logs' first sample
     min_horizontal_m: float | None
     t_min_horizontal_s: float | None
+    seen_by: int | None = None  # b is apfd traffic as vehicle a reported it (ADSB_VEHICLE), not b's own track
 
 
 def pairs(g: Grid, t0: float) -> list[Pair]:
@@ -402,6 +405,55 @@ def summary(paths: Sequence[str | Path], tracks: dict[int, Track], origin: GeoOr
 
 
 
+def read_traffic(paths: Sequence[str | Path], origin: GeoOrigin) -> dict[tuple[int, int], Track]:
+    """apfd's neighbours as each vehicle reported them: ADSB_VEHICLE in apfd's ICAO block
+    (:mod:`apfd.core.adsb`), keyed (reporting system id, neighbour's sender id), NED about
+    ``origin``. Other ADS-B traffic is not a vehicle of the swarm and is left out. What the
+    flight-log export writes; a ground station's tlog of an apfd swarm holds it too."""
+    mavutil = _mavutil()
+    rows: dict[tuple[int, int], list[tuple]] = {}
+    for path in paths:
+        conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
+        try:
+            while (msg := conn.recv_match(type="ADSB_VEHICLE", blocking=False)) is not None:
+                sender = adsb.sender_of(msg.ICAO_address)
+                if sender is None or msg.get_srcSystem() in GCS_SYSIDS:
+                    continue
+                h = math.radians(msg.heading / 100.0)
+                v = msg.hor_velocity / 100.0
+                rows.setdefault((msg.get_srcSystem(), sender), []).append(
+                    (float(msg._timestamp), msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude * 1e-3,
+                     (v * math.cos(h), v * math.sin(h), -msg.ver_velocity / 100.0)))
+        finally:
+            conn.close()
+    out = {}
+    for key, samples in sorted(rows.items()):
+        samples.sort(key=lambda r: r[0])
+        tr = out[key] = Track(key[1])
+        for t, lat, lon, alt, vel in samples:
+            tr.t_s.append(t)
+            tr.lat_deg.append(lat)
+            tr.lon_deg.append(lon)
+            tr.alt_m.append(alt)
+            tr.rel_alt_m.append(math.inf)  # airborne as far as it is concerned: the reporter decides
+            tr.vel.append(vel)
+        tr.ned = [origin.to_ned(la, lo, al) for la, lo, al in zip(tr.lat_deg, tr.lon_deg, tr.alt_m)]
+    return out
+
+
+def traffic_pairs(tracks: dict[int, Track], traffic: dict[tuple[int, int], Track], rate_hz: float,
+                  t0: float) -> list[Pair]:
+    """Each reporter and each neighbour it reported: the closest approach while it was airborne."""
+    out = []
+    for (reporter, sender), tr in traffic.items():
+        own = tracks.get(reporter)
+        if own is None:
+            continue  # a reporter with no position of its own in the logs
+        (p,) = pairs(grid({0: own, 1: tr}, rate_hz), t0)
+        out.append(dataclasses.replace(p, a=reporter, b=sender, seen_by=reporter))
+    return out
+
+
 def analyse(paths: Sequence[str | Path], params: ApfParams, sets: Sequence[str] = (), target: str = "none",
             rate_hz: float = 10.0, avoid: bool = True, on_progress: Callable[[float, str], None] | None = None):
     """Read, reconstruct, compare: (summary dict, tracks, grid, per-vehicle replays)."""
@@ -411,10 +463,11 @@ def analyse(paths: Sequence[str | Path], params: ApfParams, sets: Sequence[str] 
         raise TlogError(f"rate {rate_hz!r} Hz: expected 1..100")
     tracks = read(paths, on_progress)
     origin = build(tracks)
-    if len(tracks) < 2:
-        raise TlogError(f"only one vehicle (system id {', '.join(map(str, tracks))}) in the tlog(s): "
-                        "separations need two or more")
+    traffic = read_traffic(paths, origin)
+    if len(tracks) < 2 and not traffic:
+        raise TlogError(f"only one vehicle (system id {', '.join(map(str, tracks))}) and no apfd traffic "
+                        "in the tlog(s): separations need two or more")
     g = grid(tracks, rate_hz)
-    prs = pairs(g, float(g.t_s[0]))
+    prs = pairs(g, float(g.t_s[0])) + traffic_pairs(tracks, traffic, rate_hz, float(g.t_s[0]))
     reps = counterfactual(tracks, params, target, rate_hz, avoid=avoid, on_progress=on_progress)
     return summary(paths, tracks, origin, prs, reps, params, sets, target, rate_hz), tracks, g, reps
