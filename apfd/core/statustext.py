@@ -20,7 +20,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
-from typing import Final, Sequence
+from typing import Collection, Final, Sequence
 
 from apfd.core.state import NeighborState, OwnState
 
@@ -114,7 +114,7 @@ class ManoeuvreTracker:
     """Start and end of avoidance manoeuvres, from each tick's diagnostics.
 
     A manoeuvre starts on the first tick with a neighbour gated in (named: the closest gated
-    neighbour, its distance and closing speed) and ends once no neighbour has been gated in
+    neighbour, its horizontal distance and closing speed) and ends once no neighbour has been gated in
     for ``end_after_s`` (so a gate that flickers for a tick or two is one manoeuvre), with
     the closest horizontal distance to any gated neighbour during it.
     """
@@ -126,17 +126,17 @@ class ManoeuvreTracker:
     _closest_id: int = -1
 
     def update(self, now_s: float, own: OwnState, neighbors: Sequence[NeighborState],
-               gated: Sequence[tuple[int, float]]) -> list[Message]:
-        """``gated``: (neighbour id, distance m) of each neighbour gated in this tick (diagnostics)."""
-        by_id = {n.sender_id: n for n in neighbors}
-        gated = [g for g in gated if g[0] in by_id]
+               gated_ids: Collection[int]) -> list[Message]:
+        """``gated_ids``: the neighbours gated in this tick (the controller's diagnostics)."""
+        gated = [(n.sender_id, math.hypot(n.north_m - own.north_m, n.east_m - own.east_m), n)
+                 for n in neighbors if n.sender_id in gated_ids]
         out: list[Message] = []
         if gated:
-            first_id, first_m = min(gated, key=lambda g: g[1])
+            first_id, first_m, first = min(gated, key=lambda g: g[1])
             if not self._active:
                 self._active = True
                 self._closest_m, self._closest_id = math.inf, first_id
-                out.append(avoidance_start(first_id, first_m, _closing_m_s(own, by_id[first_id])))
+                out.append(avoidance_start(first_id, first_m, _closing_m_s(own, first)))
             self._last_gated_s = now_s
             if first_m < self._closest_m:
                 self._closest_m, self._closest_id = first_m, first_id

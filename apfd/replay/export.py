@@ -54,7 +54,7 @@ class _Tick:
     own: OwnState
     neighbors: list[NeighborState]
     command: list[float]
-    gated: list[tuple[int, float]]
+    gated: set[int]  # neighbours gated in (diagnostics)
     origin: GeoOrigin
 
 
@@ -84,7 +84,7 @@ def _events(run: RunLog) -> Iterator[tuple[str, object]]:
                 yield "tick", _Tick(
                     inp.t_s, wall(inp.t_s), rec.get("state", ""), bool(rec.get("sent")), inp.own,
                     list(inp.neighbors), list(rec["out"]["command"]),
-                    [(t["id"], t["distance_m"]) for t in diag.get("neighbors") or () if t.get("gated_in")],
+                    {t["id"] for t in diag.get("neighbors") or () if t.get("gated_in")},
                     origin)
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, ReplayError):
