@@ -18,10 +18,12 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import yaml
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from fakeap_fixtures import REPO, FakeAp, free_udp_port, start_fakeap, stop_fakeap
 
 from apfd.core import beacon as bc
 from apfd.shell import flightlog
+from apfd.sim.model import Mode
 HOME = "39.4816,-0.3462,30,0"
 
 
@@ -205,19 +207,19 @@ class Pilot:
         return -1
 
     def heartbeat(self) -> None:
-        self.mav.mav.heartbeat_send(6, 8, 0, 0, 0)  # a GCS
+        self.mav.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
     def takeoff(self, altitude_m: float, timeout_s: float = 30.0) -> None:
         """GUIDED, arm (retried while the EKF settles), NAV_TAKEOFF (accepted; the climb goes on)."""
         deadline = time.monotonic() + timeout_s
         self.heartbeat()
-        while self._command(176, 1, 4) != 0:  # DO_SET_MODE GUIDED
+        while self._command(mavlink2.MAV_CMD_DO_SET_MODE, 1, Mode.GUIDED) != 0:
             assert time.monotonic() < deadline, "GUIDED refused"
             time.sleep(0.5)
-        while self._command(400, 1) != 0:  # ARM
+        while self._command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) != 0:
             assert time.monotonic() < deadline, "arming refused"
             time.sleep(0.5)
-        assert self._command(22, 0, 0, 0, 0, 0, 0, altitude_m) == 0, "takeoff refused"
+        assert self._command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m) == 0, "takeoff refused"
 
     def close(self) -> None:
         self.mav.close()

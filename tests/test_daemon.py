@@ -6,8 +6,8 @@ import time
 from daemon_harness import beacon_listener, running_daemon, ticks
 
 from apfd.core.beacon import Status
+from apfd.sim.model import Mode
 
-LOITER, BRAKE = 5, 17
 
 
 def test_flies_the_mission_lands_and_exits_0(tmp_path):
@@ -27,7 +27,7 @@ def test_pilot_mode_change_stops_commanding_at_once_and_keeps_beaconing(tmp_path
     with running_daemon(tmp_path) as d, beacon_listener(d.beacon_port) as collect:
         d.wait_state("avoiding", 40)
         d.wait_for(lambda: d.setpoints() > 20, 10, "setpoints flowing")
-        d.ap.ctl.set_mode(LOITER)  # the pilot flips the mode switch
+        d.ap.ctl.set_mode(Mode.LOITER)  # the pilot flips the mode switch
         d.wait_state("yielded_to_pilot", 5)
         time.sleep(1.0)  # MAVSDK notices within ~0.5 s and ends its stream
         before = d.setpoints()
@@ -36,10 +36,10 @@ def test_pilot_mode_change_stops_commanding_at_once_and_keeps_beaconing(tmp_path
         beacons = collect(1.5)
         assert len(beacons) >= 4
         assert all(b.flags & Status.PILOT for b in beacons[-3:])
-        assert d.ap.ctl.status()["mode"] == LOITER
+        assert d.ap.ctl.status()["mode"] == Mode.LOITER
         d.signal(signal.SIGTERM)
         assert d.wait_exit(20) == 0
-        assert d.ap.ctl.status()["mode"] == LOITER  # the pilot's mode is never touched
+        assert d.ap.ctl.status()["mode"] == Mode.LOITER  # the pilot's mode is never touched
 
 
 def test_sigterm_leaves_the_vehicle_holding_and_exits_0(tmp_path):
@@ -49,7 +49,7 @@ def test_sigterm_leaves_the_vehicle_holding_and_exits_0(tmp_path):
         d.signal(signal.SIGTERM)
         assert d.wait_exit(20) == 0, d.output()
         status = d.ap.ctl.status()
-        assert status["mode"] == BRAKE and status["armed"]
+        assert status["mode"] == Mode.BRAKE and status["armed"]
         before = d.setpoints()
         time.sleep(1.0)
         assert d.setpoints() == before  # nothing streams once we are gone
@@ -65,7 +65,7 @@ def test_autopilot_silence_is_reported_and_commanding_stops(tmp_path):
         d.ap.ctl.link_silence(6.0)
         d.wait_state("link_lost", 6)
         d.wait_state("holding", 15)  # the link returns: hold, do not resume (default)
-        d.wait_for(lambda: d.ap.ctl.status()["mode"] == BRAKE, 5, "BRAKE after the link returned")
+        d.wait_for(lambda: d.ap.ctl.status()["mode"] == Mode.BRAKE, 5, "BRAKE after the link returned")
         # No setpoint reached the vehicle after the silence: the stream was ended, not resumed.
         assert d.setpoints() - before <= 3  # at most the ones in flight when the silence began
         time.sleep(1.0)

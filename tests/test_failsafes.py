@@ -16,8 +16,8 @@ import pytest
 from daemon_harness import report_metric, running_daemon, states_of, ticks
 
 from apfd.core.supervisor import Event, State, next_state
+from apfd.sim.model import Mode
 
-GUIDED, LOITER, BRAKE = 4, 5, 17
 FAST = {"mission": {"altitude_m": 5}}  # a short climb: the failsafes happen in the air
 
 
@@ -84,7 +84,7 @@ def test_link_loss_resumes_the_mission_when_configured(tmp_path):
         d.wait_for(lambda: d.states()[-1] == "avoiding" and "link_lost" in d.states(), 15, "resumed")
         before = d.setpoints()
         d.wait_for(lambda: d.setpoints() > before + 10, 10, "setpoints again after the link returned")
-        assert d.ap.ctl.status()["mode"] == GUIDED
+        assert d.ap.ctl.status()["mode"] == Mode.GUIDED
         recs = d.records()
     assert not sent_in(span(recs, "link_lost", "avoiding"))  # nothing commanded while the link was gone
     assert sent_in(span(recs, "avoiding", last=True))
@@ -102,7 +102,7 @@ def test_gps_loss_holds_and_stays_holding_when_the_fix_returns(tmp_path):
         frozen = d.setpoints()
         # The fix returns after 4 s; good for 3 s more, the GPS hold becomes a plain hold.
         d.wait_state("holding", 15)
-        d.wait_for(lambda: d.ap.ctl.status()["mode"] == BRAKE, 5, "BRAKE once the GPS is back")
+        d.wait_for(lambda: d.ap.ctl.status()["mode"] == Mode.BRAKE, 5, "BRAKE once the GPS is back")
         time.sleep(1.0)
         assert d.setpoints() == frozen, "setpoints after the GPS hold began"
         status = d.ap.ctl.status()
@@ -117,7 +117,7 @@ def test_gps_degraded_holds_then_resumes_when_configured(tmp_path):
         flying(d)
         d.ap.ctl.gps_degrade(15.0)  # GPS_RAW_INT h_acc 15 m > max_gps_error_m (10 m)
         d.wait_state("holding_no_gps", 5)
-        d.wait_for(lambda: d.ap.ctl.status()["mode"] == BRAKE, 5, "BRAKE (position still usable)")
+        d.wait_for(lambda: d.ap.ctl.status()["mode"] == Mode.BRAKE, 5, "BRAKE (position still usable)")
         frozen = d.setpoints()
         time.sleep(1.0)
         assert d.setpoints() == frozen
@@ -139,10 +139,10 @@ def test_pilot_hands_back_guided_resumes_only_when_configured(tmp_path, resume):
     """The override itself: test_daemon.py::test_pilot_mode_change_stops_commanding_at_once_and_keeps_beaconing."""
     with running_daemon(tmp_path, cfg({"safety": {"resume_after_pilot": resume}})) as d:
         flying(d)
-        d.ap.ctl.set_mode(LOITER)
+        d.ap.ctl.set_mode(Mode.LOITER)
         d.wait_state("yielded_to_pilot", 5)
         time.sleep(1.0)
-        d.ap.ctl.set_mode(GUIDED)  # the pilot hands back
+        d.ap.ctl.set_mode(Mode.GUIDED)  # the pilot hands back
         before = d.setpoints()
         if resume:
             d.wait_for(lambda: d.states()[-1] == "avoiding", 8, "taken back")
@@ -151,7 +151,7 @@ def test_pilot_hands_back_guided_resumes_only_when_configured(tmp_path, resume):
             time.sleep(4.0)
             assert d.states()[-1] == "yielded_to_pilot"
             assert d.setpoints() == before, "commanded a vehicle the pilot had"
-            assert d.ap.ctl.status()["mode"] == GUIDED  # and never touched its mode
+            assert d.ap.ctl.status()["mode"] == Mode.GUIDED  # and never touched its mode
         recs = d.records()
     held = span(recs, "yielded_to_pilot", "avoiding")
     assert held and not sent_in(held)
@@ -169,7 +169,7 @@ def test_loop_stall_watchdog_stops_the_stream_and_the_vehicle_holds(tmp_path):
             samples.append((time.time(), d.setpoints()))
             time.sleep(0.02)
         d.wait_state("failsafe", 5)
-        d.wait_for(lambda: d.ap.ctl.status()["mode"] == BRAKE, 5, "BRAKE after the stall")
+        d.wait_for(lambda: d.ap.ctl.status()["mode"] == Mode.BRAKE, 5, "BRAKE after the stall")
         frozen = d.setpoints()
         time.sleep(1.0)
         assert d.setpoints() == frozen
@@ -245,7 +245,7 @@ def test_autopilot_reboot_in_flight_rerequests_streams_and_holds(tmp_path):
         status = d.ap.ctl.status()
         assert d.setpoints() == frozen
         recs = d.records()
-    assert status["mode"] == BRAKE and status["armed"] and not status["landed"]
+    assert status["mode"] == Mode.BRAKE and status["armed"] and not status["landed"]
     assert "GLOBAL_POSITION_INT" in status["streams"]
     after = states_of(recs)[states_of(recs).index("avoiding"):]
     assert "yielded_to_pilot" not in after  # BRAKE after the reboot is not a pilot

@@ -78,9 +78,9 @@ def types(msgs: list[Any]) -> set[str]:
 def flying_ap(alt_m: float = 10.0, **cfg: Any) -> tuple[FakeAutopilot, Gcs, float]:
     ap, g = new_ap(**cfg)
     g.run(0.0, 2.5)
-    assert g.ack(2.5, 176, 1, Mode.GUIDED) == 0
-    assert g.ack(2.5, 400, 1) == 0
-    assert g.ack(2.5, 22, 0, 0, 0, 0, 0, 0, alt_m) == 0
+    assert g.ack(2.5, M.MAV_CMD_DO_SET_MODE, 1, Mode.GUIDED) == M.MAV_RESULT_ACCEPTED
+    assert g.ack(2.5, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert g.ack(2.5, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m) == M.MAV_RESULT_ACCEPTED
     g.run(2.5, 20.0)
     return ap, g, 20.0
 
@@ -100,24 +100,24 @@ def test_only_heartbeat_until_streams_are_requested():
 
 def test_set_message_interval_streams_at_the_rate_and_minus_one_stops():
     ap, g = new_ap()
-    assert g.ack(0.0, 511, 33, 100_000) == 0  # GLOBAL_POSITION_INT at 10 Hz
+    assert g.ack(0.0, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000) == M.MAV_RESULT_ACCEPTED  # GLOBAL_POSITION_INT at 10 Hz
     msgs = g.run(0.0, 2.0)
     n = sum(m.get_type() == "GLOBAL_POSITION_INT" for m in msgs)
     assert 19 <= n <= 21
-    assert g.ack(2.0, 511, 33, -1) == 0
+    assert g.ack(2.0, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1) == M.MAV_RESULT_ACCEPTED
     assert "GLOBAL_POSITION_INT" not in types(g.run(2.0, 3.0))
-    assert g.ack(3.0, 511, 999, 100_000) == 4  # no such message: FAILED
+    assert g.ack(3.0, M.MAV_CMD_SET_MESSAGE_INTERVAL, 999, 100_000) == M.MAV_RESULT_FAILED  # no such message
 
 
 def test_request_message_once_and_home_only_when_known():
     ap, g = new_ap(ekf_delay_s=1.0)
-    msgs = g.command(0.0, 512, 148)
+    msgs = g.command(0.0, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert [m.get_type() for m in msgs] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
-    assert msgs[0].result == 0 and msgs[1].capabilities & 8192  # MAVLink 2
-    assert g.ack(0.0, 512, 242) == 4  # no home before the position estimate
+    assert msgs[0].result == M.MAV_RESULT_ACCEPTED and msgs[1].capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert g.ack(0.0, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == M.MAV_RESULT_FAILED  # no home before the position estimate
     home_pushed = [m for m in g.run(0.0, 1.5) if m.get_type() == "HOME_POSITION"]
     assert len(home_pushed) == 1  # sent by itself once home is set
-    msgs = g.command(1.5, 512, 242)
+    msgs = g.command(1.5, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
     assert types(msgs) == {"COMMAND_ACK", "HOME_POSITION"}
     home = [m for m in msgs if m.get_type() == "HOME_POSITION"][0]
     assert home.latitude == round(-35.363261 * 1e7) and home.altitude == 584_000
@@ -125,33 +125,33 @@ def test_request_message_once_and_home_only_when_known():
 
 def test_unknown_command_unsupported_and_other_targets_ignored():
     ap, g = new_ap()
-    assert g.ack(0.0, 31000, 1) == 3  # MAV_RESULT_UNSUPPORTED
-    assert g.command(0.0, 400, 1, target=7) == []  # for another vehicle: silence
+    assert g.ack(0.0, 31000, 1) == M.MAV_RESULT_UNSUPPORTED
+    assert g.command(0.0, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=7) == []  # for another vehicle: silence
 
 
 def test_arming_refused_with_statustext_until_position_estimate():
     ap, g = new_ap(ekf_delay_s=2.0)
-    msgs = g.command(0.5, 400, 1)
-    assert msgs[0].get_type() == "COMMAND_ACK" and msgs[0].result == 4
+    msgs = g.command(0.5, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert msgs[0].get_type() == "COMMAND_ACK" and msgs[0].result == M.MAV_RESULT_FAILED
     texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
     assert texts == ["PreArm: Need Position Estimate"]
     g.run(0.5, 2.1)
-    assert g.ack(2.1, 400, 1) == 0
+    assert g.ack(2.1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     hb = [m for m in g.run(2.1, 3.2) if m.get_type() == "HEARTBEAT"]
     assert hb and hb[-1].base_mode & 128
 
 
 def test_force_arm_skips_prearm_and_disarm_in_flight_refused():
     ap, g = new_ap(ekf_delay_s=100.0)
-    assert g.ack(0.0, 400, 1, 21196) == 0
+    assert g.ack(0.0, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == M.MAV_RESULT_ACCEPTED
     ap2, g2, t = flying_ap()
-    assert g2.ack(t, 400, 0) == 4
+    assert g2.ack(t, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_FAILED
     assert ap2.state.armed
 
 
 def test_sys_status_prearm_bit_only_when_ready():
     ap, g = new_ap(ekf_delay_s=1.0)
-    g.ack(0.0, 511, 1, 200_000)
+    g.ack(0.0, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SYS_STATUS, 200_000)
     early = [m for m in g.run(0.0, 0.5) if m.get_type() == "SYS_STATUS"]
     late = [m for m in g.run(0.5, 1.5) if m.get_type() == "SYS_STATUS"]
     assert not early[-1].onboard_control_sensors_health & 0x10000000
@@ -161,9 +161,9 @@ def test_sys_status_prearm_bit_only_when_ready():
 
 def test_guided_mode_needs_position_and_takeoff_needs_guided():
     ap, g = new_ap(ekf_delay_s=5.0)
-    assert g.ack(0.0, 176, 1, Mode.GUIDED) == 4
-    assert g.ack(0.0, 400, 1, 21196) == 0
-    assert g.ack(0.0, 22, 0, 0, 0, 0, 0, 0, 10) == 4  # still STABILIZE
+    assert g.ack(0.0, M.MAV_CMD_DO_SET_MODE, 1, Mode.GUIDED) == M.MAV_RESULT_FAILED
+    assert g.ack(0.0, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == M.MAV_RESULT_ACCEPTED
+    assert g.ack(0.0, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == M.MAV_RESULT_FAILED  # still STABILIZE
 
 
 def test_takeoff_velocity_setpoint_and_timeout():
@@ -205,13 +205,13 @@ def test_garbage_is_counted_not_fatal():
     for junk in (b"", b"\xfd\x09garbage", bytes(range(256)), b"\xfe" * 300):
         assert ap.receive(junk, 0.0) == []
     assert ap.counters["rx_bad"] >= 1
-    assert g.ack(0.0, 512, 148) == 0  # still answering
+    assert g.ack(0.0, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == M.MAV_RESULT_ACCEPTED  # still answering
 
 
 def test_link_silence_drops_input_and_output_but_flies_on():
     ap, g, t = flying_ap(10.0)
     ap.control({"cmd": "link_silence", "seconds": 2.0}, t)
-    assert g.command(t, 400, 0) == []
+    assert g.command(t, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == []
     assert g.run(t, t + 1.9) == []
     assert "HEARTBEAT" in types(g.run(t + 1.9, t + 3.5))
     assert ap.state.in_air
@@ -219,7 +219,7 @@ def test_link_silence_drops_input_and_output_but_flies_on():
 
 def test_gps_loss_reports_no_fix_and_drift_then_recovers():
     ap, g, t = flying_ap(10.0)
-    g.ack(t, 511, 24, 200_000)
+    g.ack(t, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GPS_RAW_INT, 200_000)
     ap.control({"cmd": "gps_loss", "seconds": 4.0}, t)
     msgs = g.run(t, t + 3.0)
     gps = [m for m in msgs if m.get_type() == "GPS_RAW_INT"]
@@ -227,7 +227,7 @@ def test_gps_loss_reports_no_fix_and_drift_then_recovers():
     n, e, _ = ap.reported_ned(t + 3.0)
     drift = math.hypot(n - ap.state.north_m, e - ap.state.east_m)
     assert drift == pytest.approx(0.5 * 3.0, abs=0.1)
-    assert g.ack(t + 3.0, 176, 1, Mode.LOITER) == 4  # needs position
+    assert g.ack(t + 3.0, M.MAV_CMD_DO_SET_MODE, 1, Mode.LOITER) == M.MAV_RESULT_FAILED  # needs position
     gps = [m for m in g.run(t + 3.0, t + 5.0) if m.get_type() == "GPS_RAW_INT"]
     assert gps[-1].fix_type == 3
     n, e, _ = ap.reported_ned(t + 5.0)
@@ -245,7 +245,7 @@ def test_gps_error_offsets_reported_position_not_truth():
 
 def test_reboot_in_air_goes_silent_resets_streams_and_holds():
     ap, g, t = flying_ap(10.0)
-    g.ack(t, 511, 33, 100_000)
+    g.ack(t, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000)
     assert ap.control({"cmd": "reboot"}, t)["ok"]
     assert g.run(t, t + 1.9) == []
     after = g.run(t + 1.9, t + 5.0)
@@ -272,7 +272,7 @@ def test_adsb_vehicle_sent_only_when_requested_and_moves():
                     "alt_m": 600.0, "vn_m_s": -10.0, "ve_m_s": 0.0}, 0.0)  # fmt: skip
     assert r["ok"]
     assert "ADSB_VEHICLE" not in types(g.run(0.0, 2.0))
-    g.ack(2.0, 511, 246, 500_000)
+    g.ack(2.0, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ADSB_VEHICLE, 500_000)
     adsb = [m for m in g.run(2.0, 4.0) if m.get_type() == "ADSB_VEHICLE"]
     assert 3 <= len(adsb) <= 5
     first, last = adsb[0], adsb[-1]
@@ -323,12 +323,12 @@ def test_sitl_personality_defaults():
 
 def test_sitl_gps_fix_delay_reports_zero_lat_lon():
     ap, g = new_ap(gps_fix_delay_s=3.0, ekf_delay_s=10.0)
-    g.ack(0.0, 511, 33, 200_000)
+    g.ack(0.0, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 200_000)
     early = [m for m in g.run(0.0, 2.5) if m.get_type() == "GLOBAL_POSITION_INT"]
     later = [m for m in g.run(2.5, 4.0) if m.get_type() == "GLOBAL_POSITION_INT"]
     assert early[-1].lat == 0 and early[-1].lon == 0
     assert later[-1].lat == round(-35.363261 * 1e7)
-    arm = g.command(1.0, 400, 1)
+    arm = g.command(1.0, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert [m.text for m in arm if m.get_type() == "STATUSTEXT"] == ["PreArm: Need 3D Fix"]
 
 
@@ -568,7 +568,7 @@ def fakeap_fixtures_repo() -> str:
 
 def test_ekf_failsafe_lands_after_gps_loss_when_configured():
     ap, g, t = flying_ap(10.0, ekf_failsafe_s=2.0)
-    g.ack(t, 176, 1, Mode.GUIDED)
+    g.ack(t, M.MAV_CMD_DO_SET_MODE, 1, Mode.GUIDED)
     ap.control({"cmd": "gps_loss", "seconds": 30.0}, t)
     texts = [m.text for m in g.run(t, t + 3.0) if m.get_type() == "STATUSTEXT"]
     assert ap.state.mode == Mode.LAND and "EKF Failsafe: changed to LAND Mode" in texts
@@ -578,5 +578,5 @@ def test_set_mode_message_is_honoured_and_acked():
     ap, g = new_ap()
     g.run(0.0, 2.5)
     msgs = g.send(g.tx.set_mode_encode(1, 1, Mode.GUIDED), 2.5)
-    assert [(m.get_type(), m.command, m.result) for m in msgs] == [("COMMAND_ACK", 11, 0)]
+    assert [(m.get_type(), m.command, m.result) for m in msgs] == [("COMMAND_ACK", M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_ACCEPTED)]
     assert ap.state.mode == Mode.GUIDED

@@ -44,7 +44,7 @@ What it speaks (ArduCopter-like)
   at 50 Hz) or REQUEST_MESSAGE (once) for SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT, ATTITUDE,
   ATTITUDE_QUATERNION, LOCAL_POSITION_NED (about where the vehicle started, the EKF origin),
   GLOBAL_POSITION_INT, GPS_GLOBAL_ORIGIN, VFR_HUD, BATTERY_STATUS, AUTOPILOT_VERSION,
-  HOME_POSITION, EXTENDED_SYS_STATE and ADSB_VEHICLE; other ids get MAV_RESULT_FAILED.
+  HOME_POSITION, EXTENDED_SYS_STATE and ADSB_VEHICLE; other ids get M.MAV_RESULT_FAILED.
   Home exists once the position estimate is ready and moves to where the vehicle arms;
   HOME_POSITION is also sent by itself when that happens (MAVSDK's ``subscribe_home`` only
   fires on change).
@@ -57,7 +57,7 @@ What it speaks (ArduCopter-like)
   estimate), NAV_TAKEOFF (param7 m, GUIDED and armed), NAV_LAND, NAV_RETURN_TO_LAUNCH,
   SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, GET_HOME_POSITION,
   REQUEST_AUTOPILOT_CAPABILITIES, PREFLIGHT_REBOOT_SHUTDOWN (disarmed only); anything else
-  MAV_RESULT_UNSUPPORTED. SET_MODE is honoured too; TIMESYNC answered.
+  M.MAV_RESULT_UNSUPPORTED. SET_MODE is honoured too; TIMESYNC answered.
 * SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, LOCAL_OFFSET_NED, BODY_* rotated by yaw) and
   SET_POSITION_TARGET_GLOBAL_INT, velocity (+ optional yaw) type masks such as 0x09C7: fed
   to the model in GUIDED, dropped after GUID_TIMEOUT (3 s). Position targets are counted and

@@ -20,7 +20,7 @@ from apfd.core.geo import GeoOrigin
 from apfd.sim import model
 from apfd.sim.fakeap.control import AdsbTrack, ControlMixin
 from apfd.sim.fakeap.faults import GPS_LOSS_DRIFT_M_S, FaultsMixin
-from apfd.sim.fakeap.protocol import ID_HOME_POSITION, MAV_SEVERITY_INFO, M, ProtocolMixin
+from apfd.sim.fakeap.protocol import M, ProtocolMixin
 from apfd.sim.fakeap.telemetry import TelemetryMixin
 from apfd.sim.model import Mode
 
@@ -133,14 +133,14 @@ class FakeAutopilot(ProtocolMixin, TelemetryMixin, FaultsMixin, ControlMixin):
         ready = self.position_ok(now_s)
         if ready and not self._was_ready:
             self._home_set = True  # ArduPilot sets home when the EKF gets its origin
-            out_text = self._text(MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+            out_text = self._text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
             self._pending.extend([out_text, b"HOME"])
         self._was_ready = ready
         if self.is_silent(now_s):
             self._pending.clear()
             return out
         for item in self._pending:
-            out.extend(self._produce(ID_HOME_POSITION, now_s) if item == b"HOME" else [item])
+            out.extend(self._produce(M.MAVLINK_MSG_ID_HOME_POSITION, now_s) if item == b"HOME" else [item])
         self._pending.clear()
         if now_s >= self._next_heartbeat:
             out.append(self._heartbeat())

@@ -10,7 +10,7 @@ import math
 from dataclasses import replace
 
 from apfd.sim import model
-from apfd.sim.fakeap.protocol import MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO
+from apfd.sim.fakeap.protocol import M
 from apfd.sim.model import Mode
 
 GPS_LOSS_DRIFT_M_S = 0.5  # how fast the estimate wanders while the GPS is lost
@@ -23,7 +23,7 @@ class FaultsMixin:
         if self._reboot_end != -math.inf and now_s >= self._reboot_end:
             self._reboot_end = -math.inf
             self._boot(now_s, ekf_instant=self.state.in_air)
-            self._pending.append(self._text(MAV_SEVERITY_INFO, "ArduCopter V4.6.0 (apfd fakeap)"))
+            self._pending.append(self._text(M.MAV_SEVERITY_INFO, "ArduCopter V4.6.0 (apfd fakeap)"))
         if not self.gps_lost(now_s) and (self._drift_n or self._drift_e):
             self._drift_n = self._drift_e = 0.0  # GPS back: the EKF snaps to it again
         fs = self.config.ekf_failsafe_s
@@ -35,7 +35,7 @@ class FaultsMixin:
             and self.state.mode in model.POSITION_MODES
         ):
             self.state = model.set_mode(self.state, Mode.LAND).state
-            self._pending.append(self._text(MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND Mode"))
+            self._pending.append(self._text(M.MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND Mode"))
 
     def reboot(self, now_s: float) -> None:
         """Simulate the autopilot process restarting (see the module doc of fakeap)."""

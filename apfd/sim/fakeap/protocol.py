@@ -20,77 +20,33 @@ from apfd.sim.model import Mode
 M = mavlink2
 log = logging.getLogger("apfd.fakeap")
 
-# --- MAVLink constants used here (named like the spec) ------------------------------------
-MAV_TYPE_QUADROTOR = 2
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_STABILIZE_ENABLED = 16
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
-
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_DENIED = 2
-MAV_RESULT_UNSUPPORTED = 3
-MAV_RESULT_FAILED = 4
-
-MAV_SEVERITY_CRITICAL, MAV_SEVERITY_WARNING, MAV_SEVERITY_INFO = 2, 4, 6
-
-# SYS_STATUS sensor bits.
-S_GYRO, S_ACCEL, S_MAG, S_BARO = 0x1, 0x2, 0x4, 0x8
-S_GPS = 0x20
-S_RATE, S_ATT, S_YAW, S_Z, S_XY, S_MOTORS, S_RC = (
-    0x400, 0x800, 0x1000, 0x2000, 0x4000, 0x8000, 0x10000
-)  # fmt: skip
-S_AHRS = 0x200000
-S_BATTERY = 0x2000000
-S_PREARM = 0x10000000
+# --- MAVLink: every id, enum and flag comes from pymavlink's dialect (M.*); these are the
+# combinations of them the fake uses.
 SENSORS_PRESENT = (
-    S_GYRO | S_ACCEL | S_MAG | S_BARO | S_GPS | S_RATE | S_ATT | S_YAW | S_Z | S_XY
-    | S_MOTORS | S_RC | S_AHRS | S_BATTERY | S_PREARM
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY
+    | M.MAV_SYS_STATUS_PREARM_CHECK
 )  # fmt: skip
-
-# Commands.
-CMD_NAV_RETURN_TO_LAUNCH = 20
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_DO_SET_MODE = 176
-CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
-CMD_COMPONENT_ARM_DISARM = 400
-CMD_GET_HOME_POSITION = 410
-CMD_GET_MESSAGE_INTERVAL = 510
-CMD_SET_MESSAGE_INTERVAL = 511
-CMD_REQUEST_MESSAGE = 512
-CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-ARM_FORCE_MAGIC = (2989.0, 21196.0)
+ARM_FORCE_MAGIC = (2989.0, 21196.0)  # ARM_DISARM param2 that skips the pre-arm checks (ArduPilot)
 
 # SET_POSITION_TARGET_* type_mask bits and frames.
-TM_POS_IGNORE = 0x007
-TM_VEL_IGNORE = 0x038
-TM_YAW_IGNORE = 0x400
-FRAMES_NED = frozenset({1, 7})  # LOCAL_NED, LOCAL_OFFSET_NED
-FRAMES_BODY = frozenset({8, 9, 12})  # BODY_NED, BODY_OFFSET_NED, BODY_FRD: rotate by yaw
-FRAMES_GLOBAL = frozenset({0, 3, 5, 6, 10, 11})  # velocities are NED in the global frames
+TM_POS_IGNORE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                 | M.POSITION_TARGET_TYPEMASK_Z_IGNORE)  # fmt: skip
+TM_VEL_IGNORE = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                 | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE)  # fmt: skip
+FRAMES_NED = frozenset({M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED})
+FRAMES_BODY = frozenset({M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED, M.MAV_FRAME_BODY_FRD})  # rotate by yaw
+FRAMES_GLOBAL = frozenset({  # velocities are NED in the global frames
+    M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_INT,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+})
 
-# Message ids.
-ID_HEARTBEAT = 0
-ID_SYS_STATUS = 1
-ID_SYSTEM_TIME = 2
-ID_GPS_RAW_INT = 24
-ID_ATTITUDE = 30
-ID_ATTITUDE_QUATERNION = 31
-ID_LOCAL_POSITION_NED = 32
-ID_GLOBAL_POSITION_INT = 33
-ID_GPS_GLOBAL_ORIGIN = 49
-ID_VFR_HUD = 74
-ID_BATTERY_STATUS = 147
-ID_AUTOPILOT_VERSION = 148
-ID_HOME_POSITION = 242
-ID_EKF_STATUS_REPORT = 193  # ArduPilot dialect; MAVSDK's set_rate_health asks for it
-ID_EXTENDED_SYS_STATE = 245
-ID_ADSB_VEHICLE = 246
-
-ADSB_FLAGS_VALID = 1 | 2 | 4 | 8 | 16  # coords, altitude, heading, velocity, callsign
-ADSB_ALTITUDE_TYPE_GEOMETRIC = 1
+ADSB_FLAGS_VALID = (M.ADSB_FLAGS_VALID_COORDS | M.ADSB_FLAGS_VALID_ALTITUDE | M.ADSB_FLAGS_VALID_HEADING
+                    | M.ADSB_FLAGS_VALID_VELOCITY | M.ADSB_FLAGS_VALID_CALLSIGN)  # fmt: skip
 
 MAX_PEER_STREAM_HZ = 50.0
 DEFAULT_STREAM_HZ = 1.0  # SET_MESSAGE_INTERVAL with interval 0 ("default rate")
@@ -147,7 +103,7 @@ class ProtocolMixin:
             if msg.target_system != self.sysid:
                 return []
             result = self._try_set_mode(int(msg.custom_mode), now_s)
-            return [self._ack(msg, 11, result)]
+            return [self._ack(msg, M.MAVLINK_MSG_ID_SET_MODE, result)]  # the ACK names the message
         if kind == "TIMESYNC":
             if msg.tc1 == 0:
                 now_ns = int(self.unix_s(now_s) * 1e9)
@@ -171,54 +127,54 @@ class ProtocolMixin:
         p7 = float(msg.z) if msg.get_type() == "COMMAND_INT" else float(msg.param7)
         after: list[bytes] = []  # sent after the ACK (the requested message)
         texts: list[bytes] = []
-        if cmd == CMD_COMPONENT_ARM_DISARM:
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             result = self._arm_disarm(p1, p2, now_s, texts)
-        elif cmd == CMD_DO_SET_MODE:
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
             result = self._try_set_mode(int(p2), now_s, texts)
-        elif cmd == CMD_NAV_TAKEOFF:
+        elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             r = model.takeoff(self.state, p7)
             if r.accepted:
                 self.state = r.state
-                result = MAV_RESULT_ACCEPTED
+                result = M.MAV_RESULT_ACCEPTED
             else:
-                texts.append(self._text(MAV_SEVERITY_WARNING, r.refused or "Takeoff refused"))
-                result = MAV_RESULT_FAILED
-        elif cmd == CMD_NAV_LAND:
+                texts.append(self._text(M.MAV_SEVERITY_WARNING, r.refused or "Takeoff refused"))
+                result = M.MAV_RESULT_FAILED
+        elif cmd == M.MAV_CMD_NAV_LAND:
             result = self._try_set_mode(Mode.LAND, now_s, texts)
-        elif cmd == CMD_NAV_RETURN_TO_LAUNCH:
+        elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             result = self._try_set_mode(Mode.RTL, now_s, texts)
-        elif cmd == CMD_SET_MESSAGE_INTERVAL:
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(int(p1), p2, now_s)
-        elif cmd == CMD_GET_MESSAGE_INTERVAL:
+        elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = int(p1)
             if msg_id in self._streams:
                 interval_us = int(self._streams[msg_id][0] * 1e6)
             else:
-                interval_us = 1_000_000 if msg_id == ID_HEARTBEAT else 0
+                interval_us = 1_000_000 if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT else 0
             after.append(self._pack(self._tx.message_interval_encode(msg_id, interval_us)))
-            result = MAV_RESULT_ACCEPTED
-        elif cmd in (CMD_REQUEST_MESSAGE, CMD_GET_HOME_POSITION, CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            msg_id = {CMD_GET_HOME_POSITION: ID_HOME_POSITION}.get(cmd, int(p1))
-            if cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-                msg_id = ID_AUTOPILOT_VERSION
+            result = M.MAV_RESULT_ACCEPTED
+        elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_GET_HOME_POSITION, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            msg_id = {M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION}.get(cmd, int(p1))
+            if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                msg_id = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
             produced = self._produce(msg_id, now_s)
             if produced:
                 after.extend(produced)
-                result = MAV_RESULT_ACCEPTED
+                result = M.MAV_RESULT_ACCEPTED
             else:
-                result = MAV_RESULT_FAILED
-        elif cmd == CMD_PREFLIGHT_REBOOT_SHUTDOWN and int(p1) == 1:
+                result = M.MAV_RESULT_FAILED
+        elif cmd == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and int(p1) == 1:
             if self.state.armed:
-                texts.append(self._text(MAV_SEVERITY_WARNING, "Reboot: disarm first"))
-                result = MAV_RESULT_FAILED
+                texts.append(self._text(M.MAV_SEVERITY_WARNING, "Reboot: disarm first"))
+                result = M.MAV_RESULT_FAILED
             else:
-                result = MAV_RESULT_ACCEPTED
+                result = M.MAV_RESULT_ACCEPTED
                 ack = self._ack(msg, cmd, result)
                 self.reboot(now_s)
                 return [ack]
         else:
             self.counters["commands_unsupported"] += 1
-            result = MAV_RESULT_UNSUPPORTED
+            result = M.MAV_RESULT_UNSUPPORTED
         log.debug("command %d (%g, %g, %g) from %d/%d -> result %d", cmd, p1, p2, p7,
                   msg.get_srcSystem(), msg.get_srcComponent(), result)  # fmt: skip
         return [self._ack(msg, cmd, result), *texts, *after]
@@ -227,40 +183,40 @@ class ProtocolMixin:
         force = p2 in ARM_FORCE_MAGIC
         if p1 == 1.0:
             if self.state.armed:
-                return MAV_RESULT_ACCEPTED
+                return M.MAV_RESULT_ACCEPTED
             if not force:
                 if not self.gps_fix(now_s):
-                    texts.append(self._text(MAV_SEVERITY_CRITICAL, "PreArm: Need 3D Fix"))
-                    return MAV_RESULT_FAILED
+                    texts.append(self._text(M.MAV_SEVERITY_CRITICAL, "PreArm: Need 3D Fix"))
+                    return M.MAV_RESULT_FAILED
                 if not self.position_ok(now_s):
                     texts.append(
-                        self._text(MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
+                        self._text(M.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
                     )
-                    return MAV_RESULT_FAILED
+                    return M.MAV_RESULT_FAILED
             r = model.arm(self.state)
             if not r.accepted:
-                texts.append(self._text(MAV_SEVERITY_CRITICAL, r.refused or "Arm: refused"))
-                return MAV_RESULT_FAILED
+                texts.append(self._text(M.MAV_SEVERITY_CRITICAL, r.refused or "Arm: refused"))
+                return M.MAV_RESULT_FAILED
             self.state = r.state
             self._home_set = True
             self._pending.append(b"HOME")  # ArduPilot announces the new home
-            return MAV_RESULT_ACCEPTED
+            return M.MAV_RESULT_ACCEPTED
         if p1 == 0.0:
             r = model.disarm(self.state)
             if not r.accepted:
-                texts.append(self._text(MAV_SEVERITY_WARNING, r.refused or "Disarm refused"))
-                return MAV_RESULT_FAILED
+                texts.append(self._text(M.MAV_SEVERITY_WARNING, r.refused or "Disarm refused"))
+                return M.MAV_RESULT_FAILED
             self.state = r.state
-            return MAV_RESULT_ACCEPTED
-        return MAV_RESULT_DENIED
+            return M.MAV_RESULT_ACCEPTED
+        return M.MAV_RESULT_DENIED
 
     def _try_set_mode(self, mode: int, now_s: float, texts: list[bytes] | None = None) -> int:
         reason = self.set_mode(mode, now_s)
         if reason is None:
-            return MAV_RESULT_ACCEPTED
+            return M.MAV_RESULT_ACCEPTED
         if texts is not None:
-            texts.append(self._text(MAV_SEVERITY_WARNING, reason))
-        return MAV_RESULT_FAILED
+            texts.append(self._text(M.MAV_SEVERITY_WARNING, reason))
+        return M.MAV_RESULT_FAILED
 
     def set_mode(self, mode: int, now_s: float) -> str | None:
         """Change mode as ArduCopter would; returns the refusal reason or None."""
@@ -276,17 +232,17 @@ class ProtocolMixin:
         return r.refused
 
     def _set_interval(self, msg_id: int, interval_us: float, now_s: float) -> int:
-        if msg_id == ID_HEARTBEAT:
-            return MAV_RESULT_ACCEPTED  # always 1 Hz, as ArduPilot's heartbeat
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return M.MAV_RESULT_ACCEPTED  # always 1 Hz, as ArduPilot's heartbeat
         if msg_id not in self._producer_table:
-            return MAV_RESULT_FAILED
+            return M.MAV_RESULT_FAILED
         if interval_us < 0:
             self._streams.pop(msg_id, None)
-            return MAV_RESULT_ACCEPTED
+            return M.MAV_RESULT_ACCEPTED
         interval_s = 1.0 / DEFAULT_STREAM_HZ if interval_us == 0 else interval_us * 1e-6
         interval_s = max(interval_s, 1.0 / MAX_PEER_STREAM_HZ)
         self._streams[msg_id] = [interval_s, now_s]
-        return MAV_RESULT_ACCEPTED
+        return M.MAV_RESULT_ACCEPTED
 
     def _setpoint(self, msg: Any, kind: str) -> None:
         self.counters["setpoints"] += 1
@@ -301,7 +257,7 @@ class ProtocolMixin:
         if frame in FRAMES_BODY:
             yaw = math.radians(self.state.yaw_deg)
             vn, ve = vn * math.cos(yaw) - ve * math.sin(yaw), vn * math.sin(yaw) + ve * math.cos(yaw)
-        yaw_deg = None if mask & TM_YAW_IGNORE else math.degrees(float(msg.yaw))
+        yaw_deg = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else math.degrees(float(msg.yaw))
         r = model.set_velocity_setpoint(self.state, vn, ve, vd, yaw_deg)
         if r.accepted:
             self.state = r.state

@@ -11,14 +11,7 @@ import math
 from typing import Any, Callable
 
 from apfd.sim import model
-from apfd.sim.fakeap.protocol import (
-    ADSB_ALTITUDE_TYPE_GEOMETRIC, ADSB_FLAGS_VALID, ID_ADSB_VEHICLE, ID_ATTITUDE, ID_ATTITUDE_QUATERNION,
-    ID_AUTOPILOT_VERSION, ID_BATTERY_STATUS, ID_EKF_STATUS_REPORT, ID_EXTENDED_SYS_STATE, ID_GLOBAL_POSITION_INT,
-    ID_GPS_GLOBAL_ORIGIN, ID_GPS_RAW_INT, ID_HEARTBEAT, ID_HOME_POSITION, ID_LOCAL_POSITION_NED, ID_SYS_STATUS,
-    ID_SYSTEM_TIME, ID_VFR_HUD, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    MAV_MODE_FLAG_SAFETY_ARMED, MAV_MODE_FLAG_STABILIZE_ENABLED, MAV_STATE_ACTIVE, MAV_STATE_STANDBY,
-    MAV_TYPE_QUADROTOR, S_AHRS, S_GPS, S_PREARM, SENSORS_PRESENT, M,
-)
+from apfd.sim.fakeap.protocol import ADSB_FLAGS_VALID, SENSORS_PRESENT, M
 
 BATTERY_FULL_V, BATTERY_EMPTY_V = 16.8, 14.0
 BATTERY_ENDURANCE_S = 1500.0  # 25 minutes of hover
@@ -35,37 +28,37 @@ class TelemetryMixin:
 
     def _heartbeat(self) -> bytes:
         s = self.state
-        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
         if s.armed:
-            base |= MAV_MODE_FLAG_SAFETY_ARMED
-        status = MAV_STATE_ACTIVE if s.armed else MAV_STATE_STANDBY
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        status = M.MAV_STATE_ACTIVE if s.armed else M.MAV_STATE_STANDBY
         return self._pack(
             self._tx.heartbeat_encode(
-                MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_ARDUPILOTMEGA, base, s.mode, status, 3
+                M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, s.mode, status, 3
             )
         )
 
     def _producers(self) -> dict[int, Callable[[float], list[Any]]]:
         return {
-            ID_SYS_STATUS: self._m_sys_status,
-            ID_SYSTEM_TIME: self._m_system_time,
-            ID_GPS_RAW_INT: self._m_gps_raw_int,
-            ID_ATTITUDE: self._m_attitude,
-            ID_ATTITUDE_QUATERNION: self._m_attitude_quaternion,
-            ID_LOCAL_POSITION_NED: self._m_local_position_ned,
-            ID_GLOBAL_POSITION_INT: self._m_global_position_int,
-            ID_GPS_GLOBAL_ORIGIN: self._m_gps_global_origin,
-            ID_VFR_HUD: self._m_vfr_hud,
-            ID_BATTERY_STATUS: self._m_battery_status,
-            ID_AUTOPILOT_VERSION: self._m_autopilot_version,
-            ID_HOME_POSITION: self._m_home_position,
-            ID_EKF_STATUS_REPORT: self._m_ekf_status_report,
-            ID_EXTENDED_SYS_STATE: self._m_extended_sys_state,
-            ID_ADSB_VEHICLE: self._m_adsb_vehicles,
+            M.MAVLINK_MSG_ID_SYS_STATUS: self._m_sys_status,
+            M.MAVLINK_MSG_ID_SYSTEM_TIME: self._m_system_time,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: self._m_gps_raw_int,
+            M.MAVLINK_MSG_ID_ATTITUDE: self._m_attitude,
+            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._m_attitude_quaternion,
+            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._m_local_position_ned,
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._m_global_position_int,
+            M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._m_gps_global_origin,
+            M.MAVLINK_MSG_ID_VFR_HUD: self._m_vfr_hud,
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: self._m_battery_status,
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._m_autopilot_version,
+            M.MAVLINK_MSG_ID_HOME_POSITION: self._m_home_position,
+            M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: self._m_ekf_status_report,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._m_extended_sys_state,
+            M.MAVLINK_MSG_ID_ADSB_VEHICLE: self._m_adsb_vehicles,
         }
 
     def _produce(self, msg_id: int, now_s: float) -> list[bytes]:
-        if msg_id == ID_HEARTBEAT:
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
             return [self._heartbeat()]
         producer = self._producer_table.get(msg_id)
         if producer is None:
@@ -73,11 +66,11 @@ class TelemetryMixin:
         return [self._pack(m) for m in producer(now_s)]
 
     def _m_sys_status(self, now_s: float) -> list[Any]:
-        health = SENSORS_PRESENT & ~(S_GPS | S_PREARM | S_AHRS)
+        health = SENSORS_PRESENT & ~(M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_PREARM_CHECK | M.MAV_SYS_STATUS_AHRS)
         if self.gps_fix(now_s):
-            health |= S_GPS
+            health |= M.MAV_SYS_STATUS_SENSOR_GPS
         if self.position_ok(now_s):
-            health |= S_PREARM | S_AHRS
+            health |= M.MAV_SYS_STATUS_PREARM_CHECK | M.MAV_SYS_STATUS_AHRS
         volts, remaining = self._battery()
         return [
             self._tx.sys_status_encode(
@@ -100,7 +93,7 @@ class TelemetryMixin:
         s = self.state
         usec = int((now_s - self._boot_s) * 1e6)
         if not self.gps_fix(now_s):
-            return [self._tx.gps_raw_int_encode(usec, 1, 0, 0, 0, 9999, 9999, 0, 0, 0)]
+            return [self._tx.gps_raw_int_encode(usec, M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 9999, 9999, 0, 0, 0)]
         r = model.gps_reading(s, self.gps_err)
         lat, lon, alt = self.origin.to_geodetic(r.north_m, r.east_m, r.down_m)
         speed = math.hypot(s.vn_m_s, s.ve_m_s)
@@ -108,7 +101,7 @@ class TelemetryMixin:
         h_acc_mm = int(max(300.0, self.gps_err.radius_m * 1000.0))
         return [
             self._tx.gps_raw_int_encode(
-                usec, 3, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 121, 200,
+                usec, M.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 121, 200,
                 int(speed * 100), cog, 10, int(alt * 1000), h_acc_mm, 500, 100, 0, 0,
             )
         ]  # fmt: skip
@@ -203,7 +196,11 @@ class TelemetryMixin:
         return [self._tx.battery_status_encode(0, 0, 1, 32767, cells, self._current_ca(), used_mah, -1, remaining)]
 
     def _m_autopilot_version(self, now_s: float) -> list[Any]:
-        caps = 1 | 2 | 4 | 8 | 128 | 256 | 8192  # mission float/int, params, command_int, targets, mavlink2
+        caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)  # fmt: skip
         version = (4 << 24) | (6 << 16) | (0 << 8) | 0  # 4.6.0 dev
         zeros8 = [0] * 8
         return [
@@ -239,7 +236,7 @@ class TelemetryMixin:
             out.append(
                 self._tx.adsb_vehicle_encode(
                     t.icao, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                    ADSB_ALTITUDE_TYPE_GEOMETRIC, int(round(alt * 1000)), heading,
+                    M.ADSB_ALTITUDE_TYPE_GEOMETRIC, int(round(alt * 1000)), heading,
                     min(int(round(speed * 100)), 65535), max(-32768, min(32767, int(round(-t.vd_m_s * 100)))),
                     t.callsign.encode(), t.emitter_type, 0, ADSB_FLAGS_VALID, t.squawk,
                 )
