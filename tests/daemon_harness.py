@@ -23,7 +23,9 @@ from fakeap_fixtures import REPO, FakeAp, free_udp_port, start_fakeap, stop_fake
 
 from apfd.core import beacon as bc
 from apfd.shell import flightlog
+from apfd.sim import children
 from apfd.sim.model import Mode
+
 HOME = "39.4816,-0.3462,30,0"
 
 
@@ -158,7 +160,7 @@ def running_daemon(tmp: Path, overrides: dict | None = None, ap_args: list[str] 
 
 
 def _spawn_daemon(cfg_path: Path, out: Any, extra_args: list[str] | None, env: dict | None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "apfd", "--config", str(cfg_path), *(extra_args or [])],
+    return children.popen([sys.executable, "-m", "apfd", "--config", str(cfg_path), *(extra_args or [])],
                             stdout=out, stderr=subprocess.STDOUT, cwd=REPO,
                             env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
 

@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from apfd.sim import children
 from apfd.sim.control import FakeApControl
 from apfd.sim.stack import free_udp_port
 
@@ -42,7 +43,7 @@ def start_fakeap(
     """Start a fake autopilot sending to 127.0.0.1:gcs_port, with a control socket."""
     port = gcs_port if gcs_port is not None else free_udp_port()
     cmd = [sys.executable, "-m", "apfd.sim.fakeap", "--out", f"127.0.0.1:{port}", "--control", "0"]
-    proc = subprocess.Popen(
+    proc = children.popen(
         [*cmd, *args], stdout=subprocess.PIPE, cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"}
     )
     assert proc.stdout is not None

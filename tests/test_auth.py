@@ -75,6 +75,7 @@ def test_rotation_with_the_same_key_id_twice_refuses(tmp_path):
     assert "previous_key_id" in out
 
 
+@pytest.mark.slow
 def test_running_without_a_key_warns_loudly(tmp_path):
     """What `apfd --sitl` without a config does (beacon.require_key: false): it runs, and says so."""
     import yaml
@@ -98,6 +99,7 @@ def neighbour_ids(tick: dict) -> set[int]:
     return {n["sender_id"] for n in tick["neighbors"]}
 
 
+@pytest.mark.slow
 def test_rotation_replays_freshness_and_counters_through_a_running_daemon(tmp_path):
     old, new = secrets.token_bytes(32), secrets.token_bytes(32)
     k_old = key_file(tmp_path / "old.key", old)

@@ -40,6 +40,7 @@ def _finite_positive(x: object) -> bool:
     return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
 
 
+@pytest.mark.slow
 def test_in_process_parts_write_json_and_markdown(tmp_path: Path) -> None:
     res, md, proc = run_bench(tmp_path, "controller,beacons,fast,airtime", 240)
     assert res["quick"] is True and not res["errors"]
@@ -76,6 +77,7 @@ def test_in_process_parts_write_json_and_markdown(tmp_path: Path) -> None:
         assert title in md and title in proc.stdout
 
 
+@pytest.mark.slow
 def test_daemon_part_flies_a_daemon_and_reads_its_log(tmp_path: Path) -> None:
     res, md, _ = run_bench(tmp_path, "daemon", 180)
     d = res["parts"]["daemon"]
@@ -93,6 +95,7 @@ def test_daemon_part_flies_a_daemon_and_reads_its_log(tmp_path: Path) -> None:
     assert "3-4. Daemon under load" in md and "3b. The flood" in md
 
 
+@pytest.mark.slow
 def test_stack_part_flies_two_vehicles(tmp_path: Path) -> None:
     res, md, _ = run_bench(tmp_path, "stack", 300)
     s = res["parts"]["stack"]

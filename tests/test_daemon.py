@@ -3,6 +3,8 @@
 import signal
 import time
 
+import pytest
+
 from daemon_harness import beacon_listener, running_daemon, ticks
 
 from apfd.core.beacon import Status
@@ -10,6 +12,7 @@ from apfd.sim.model import Mode
 
 
 
+@pytest.mark.slow
 def test_flies_the_mission_lands_and_exits_0(tmp_path):
     with running_daemon(tmp_path, {"mission": {"waypoints": [{"north": 40, "east": 0}]}}) as d:
         assert d.wait_exit(120) == 0, d.output()
@@ -23,6 +26,7 @@ def test_flies_the_mission_lands_and_exits_0(tmp_path):
     assert truth is not None and truth["landed"] and abs(truth["north_m"] - 40) < 3
 
 
+@pytest.mark.slow
 def test_pilot_mode_change_stops_commanding_at_once_and_keeps_beaconing(tmp_path):
     with running_daemon(tmp_path) as d, beacon_listener(d.beacon_port) as collect:
         d.wait_state("avoiding", 40)
@@ -42,6 +46,7 @@ def test_pilot_mode_change_stops_commanding_at_once_and_keeps_beaconing(tmp_path
         assert d.ap.ctl.status()["mode"] == Mode.LOITER  # the pilot's mode is never touched
 
 
+@pytest.mark.slow
 def test_sigterm_leaves_the_vehicle_holding_and_exits_0(tmp_path):
     with running_daemon(tmp_path) as d:
         d.wait_state("avoiding", 40)
@@ -57,6 +62,7 @@ def test_sigterm_leaves_the_vehicle_holding_and_exits_0(tmp_path):
     assert recs[-1]["kind"] == "stop" and recs[-1]["exit_code"] == 0
 
 
+@pytest.mark.slow
 def test_autopilot_silence_is_reported_and_commanding_stops(tmp_path):
     with running_daemon(tmp_path) as d:
         d.wait_state("avoiding", 40)
@@ -77,6 +83,7 @@ def test_autopilot_silence_is_reported_and_commanding_stops(tmp_path):
 
 # --- modes for the field -------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_shadow_computes_and_logs_every_command_and_sends_none(tmp_path):
     from daemon_harness import Pilot
 
@@ -102,6 +109,7 @@ def test_shadow_computes_and_logs_every_command_and_sends_none(tmp_path):
     assert recs[0]["mode"] == "shadow" and recs[-1]["counters"]["commands_sent"] == 0
 
 
+@pytest.mark.slow
 def test_passive_only_beacons_never_arms_or_commands(tmp_path):
     with running_daemon(tmp_path, {}, extra_args=["--passive"]) as d, beacon_listener(d.beacon_port) as collect:
         d.wait_state("passive", 30)

@@ -6,6 +6,8 @@ is one where the paper's method keeps them well over 15 m apart (about 34 m in t
 engine), so the assertion tests the stack, not the method's known weakness.
 """
 
+import pytest
+
 from apfd.shell import flightlog
 from apfd.sim import metrics, scenario, stack
 
@@ -20,6 +22,7 @@ SCENARIO = {
 }
 
 
+@pytest.mark.slow
 def test_two_daemons_see_each_other_repel_and_land(tmp_path):
     scen = scenario.from_dict(SCENARIO)
     result = stack.run_scenario(scen, seed=0, out_dir=tmp_path, with_reference=False, start_delay_s=25)

@@ -11,12 +11,15 @@ on both numbers at once: it is one of the outcomes the fast engine predicts.
 
 from pathlib import Path
 
+import pytest
+
 from apfd.sim import fast, metrics, scenario, stack
 
 REPO = Path(__file__).resolve().parents[1]
 SEEDS = range(10)
 
 
+@pytest.mark.slow
 def test_fast_and_stack_agree_on_scenario_a_case_1(tmp_path):
     scen = scenario.load(REPO / "configs" / "scenarios" / "head_on.yaml", ("apf.time_to_react=15",))
     fast_reps = [metrics.evaluate(fast.run(scen, s), fast.run(scen.reference(), s), scen.separation_m)

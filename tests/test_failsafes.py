@@ -75,6 +75,7 @@ def test_failsafe_rows_of_the_table():
 
 # --- link -------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_link_loss_resumes_the_mission_when_configured(tmp_path):
     """The default (hold on return) is test_daemon.py::test_autopilot_silence_is_reported_and_commanding_stops."""
     with running_daemon(tmp_path, cfg({"safety": {"resume_after_link_loss": True}})) as d:
@@ -93,6 +94,7 @@ def test_link_loss_resumes_the_mission_when_configured(tmp_path):
 
 # --- GPS --------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_gps_loss_holds_and_stays_holding_when_the_fix_returns(tmp_path):
     with running_daemon(tmp_path, cfg()) as d:
         flying(d)
@@ -112,6 +114,7 @@ def test_gps_loss_holds_and_stays_holding_when_the_fix_returns(tmp_path):
     assert not sent_in(span(recs, "holding_no_gps"))
 
 
+@pytest.mark.slow
 def test_gps_degraded_holds_then_resumes_when_configured(tmp_path):
     with running_daemon(tmp_path, cfg({"safety": {"resume_after_gps": True}})) as d:
         flying(d)
@@ -134,6 +137,7 @@ def test_gps_degraded_holds_then_resumes_when_configured(tmp_path):
 
 # --- pilot ------------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("resume", [False, True], ids=["stays_yielded", "resumes"])
 def test_pilot_hands_back_guided_resumes_only_when_configured(tmp_path, resume):
     """The override itself: test_daemon.py::test_pilot_mode_change_stops_commanding_at_once_and_keeps_beaconing."""
@@ -159,6 +163,7 @@ def test_pilot_hands_back_guided_resumes_only_when_configured(tmp_path, resume):
 
 # --- the loop stalls: the thread watchdog -------------------------------------------------
 
+@pytest.mark.slow
 def test_loop_stall_watchdog_stops_the_stream_and_the_vehicle_holds(tmp_path):
     with running_daemon(tmp_path, cfg(), env={"APFD_TEST_STALL_SIGNAL": "1"}) as d:
         flying(d, 20)
@@ -195,6 +200,7 @@ def _distance_to(t: dict, sender: int) -> float:
     return math.inf if n is None else math.hypot(n["north_m"] - t["own"]["north_m"], n["east_m"] - t["own"]["east_m"])
 
 
+@pytest.mark.slow
 def test_close_neighbour_killed_makes_the_safe_preset_slow_down_beyond_the_table_timeout(tmp_path):
     from fakeap_fixtures import free_udp_port
 
@@ -232,6 +238,7 @@ def test_close_neighbour_killed_makes_the_safe_preset_slow_down_beyond_the_table
 
 # --- the autopilot reboots in flight -----------------------------------------------------
 
+@pytest.mark.slow
 def test_autopilot_reboot_in_flight_rerequests_streams_and_holds(tmp_path):
     with running_daemon(tmp_path, cfg()) as d:
         flying(d)

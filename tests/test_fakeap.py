@@ -389,6 +389,7 @@ async def truth(ctl: FakeApControl) -> dict[str, Any]:
     return await asyncio.to_thread(ctl.truth)
 
 
+@pytest.mark.slow
 async def test_mavsdk_connect_arm_takeoff_offboard_and_pilot_override():
     with running_fakeap(["--ekf-delay-s", "4", "--gps-error-m", "0"]) as ap:
         t_start = time.monotonic()
@@ -466,6 +467,7 @@ async def test_mavsdk_connect_arm_takeoff_offboard_and_pilot_override():
         assert stop_fakeap(ap) == 0  # SIGTERM: clean exit
 
 
+@pytest.mark.slow
 async def test_mavsdk_link_silence_disconnects_and_recovers():
     with running_fakeap() as ap:
         async with gcs(ap.gcs_port) as system:
@@ -478,6 +480,7 @@ async def test_mavsdk_link_silence_disconnects_and_recovers():
             assert await system.is_connected()
 
 
+@pytest.mark.slow
 async def test_mavsdk_gps_loss_shows_in_gps_info_and_health():
     with running_fakeap(["--ekf-delay-s", "0.5"]) as ap:
         async with gcs(ap.gcs_port) as system:
@@ -493,6 +496,7 @@ async def test_mavsdk_gps_loss_shows_in_gps_info_and_health():
             await first(tel.subscribe_gps_info(), lambda g: g.fix_type.value == 3, 8.0)
 
 
+@pytest.mark.slow
 async def test_two_fake_autopilots_side_by_side_on_one_gcs_port():
     port = free_udp_port()
     a = start_fakeap(["--sysid", "1"], gcs_port=port)
@@ -516,6 +520,7 @@ async def test_two_fake_autopilots_side_by_side_on_one_gcs_port():
         assert stop_fakeap(b) == 0
 
 
+@pytest.mark.slow
 def test_truth_file_is_jsonl_at_10hz(tmp_path):
     path = tmp_path / "truth.jsonl"
     with running_fakeap(["--truth", str(path), "--sysid", "4", "--start-east", "-12"]) as ap:

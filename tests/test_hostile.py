@@ -142,6 +142,7 @@ def _percentiles(values: list[float]) -> dict[str, float]:
     return {"p50_s": pick(0.5), "p99_s": pick(0.99), "max_s": s[-1], "n": len(s)}
 
 
+@pytest.mark.slow
 def test_flood_of_spoofed_beacons_during_a_head_on(tmp_path):
     from apfd.sim import metrics, scenario, stack
 

@@ -149,6 +149,7 @@ def state(url: str) -> dict:
         return json.loads(r.read())
 
 
+@pytest.mark.slow
 def test_monitor_is_passive_and_serves_on_loopback_only(tmp_path):
     port = free_udp_port()
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -181,6 +182,7 @@ def test_monitor_is_passive_and_serves_on_loopback_only(tmp_path):
 EAST_M = 30.0  # vehicle 2's home is this far east of vehicle 1's
 
 
+@pytest.mark.slow
 def test_monitor_against_two_real_daemons(tmp_path):
     key_file = tmp_path / "swarm.key"
     key_file.write_text(secrets.token_hex(32) + "\n")

@@ -22,6 +22,7 @@ def chromium() -> str:
         pytest.skip(f"no headless Chromium: {exc}")
 
 
+@pytest.mark.slow
 def test_page_in_headless_chromium(chromium, tmp_path):
     import matplotlib.image
 

@@ -131,11 +131,13 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
             collector.stop()
 
 
+@pytest.mark.slow
 def test_every_message_comes_from_the_daemon_process(flight: Flight) -> None:
     assert flight.received
     assert {r.message.pid for r in flight.received} == {flight.pid}
 
 
+@pytest.mark.slow
 def test_ready_once_after_connecting_and_reaching_ready(flight: Flight) -> None:
     readies = flight.with_field("READY")
     assert [r.fields for r in readies] == [{"READY": "1", "STATUS": "ready"}]
@@ -145,6 +147,7 @@ def test_ready_once_after_connecting_and_reaching_ready(flight: Flight) -> None:
     assert before.index("waiting_for_gps") < before.index("ready")
 
 
+@pytest.mark.slow
 def test_status_follows_the_states_in_order(flight: Flight) -> None:
     statuses = [r.fields["STATUS"] for r in flight.received if "STATUS" in r.fields]
     # Every state change, in the order the daemon moved through them (READY=1 repeats "ready").
@@ -156,6 +159,7 @@ def test_status_follows_the_states_in_order(flight: Flight) -> None:
     assert logged[-1] == "stopped"
 
 
+@pytest.mark.slow
 def test_stopping_on_sigterm_is_the_last_message_and_exit_is_0(flight: Flight) -> None:
     assert flight.exit_code == 0, flight.output[-3000:]
     stopping = flight.with_field("STOPPING", "1")
@@ -165,6 +169,7 @@ def test_stopping_on_sigterm_is_the_last_message_and_exit_is_0(flight: Flight) -
     assert flight.with_field("WATCHDOG", "1")[-1].at_s < stopping[0].at_s
 
 
+@pytest.mark.slow
 def test_pings_keep_the_watchdog_fed_while_flying_on_time(flight: Flight) -> None:
     airborne = flight.first("STATUS", "avoiding").at_s
     pings = [t for t in flight.pings() if airborne <= t < flight.stall_sent_s]
@@ -188,6 +193,7 @@ def _stall_start_s(flight: Flight) -> float:
     return float(stalls[0]["t_s"])
 
 
+@pytest.mark.slow
 def test_a_stalled_loop_sends_no_pings_until_it_is_on_time_again(flight: Flight) -> None:
     stall_s = _stall_start_s(flight)
     assert flight.stall_sent_s < stall_s < flight.term_sent_s - STALL_S

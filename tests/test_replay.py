@@ -54,6 +54,7 @@ def _run(argv: list[str], capsys) -> tuple[int, str, str]:
     return rc, cap.out, cap.err
 
 
+@pytest.mark.slow
 def test_real_stack_log_replays_bit_exact(stack_logs, tmp_path, capsys):
     out = tmp_path / "r.json"
     rc, text, _ = _run([*map(str, stack_logs), "--json", str(out), "--no-progress"], capsys)
@@ -72,6 +73,7 @@ def test_real_stack_log_replays_bit_exact(stack_logs, tmp_path, capsys):
     assert "bit-exact: yes" in text
 
 
+@pytest.mark.slow
 def test_every_replayed_command_equals_the_recorded_one(stack_logs):
     for run in flights.group_logs(stack_logs):
         rep = flights.replay_run(run)
@@ -81,6 +83,7 @@ def test_every_replayed_command_equals_the_recorded_one(stack_logs):
         assert any(s == "avoiding" for s in rep.series.state)
 
 
+@pytest.mark.slow
 def test_counterfactual_replay_changes_the_commands(stack_logs, tmp_path, capsys):
     out = tmp_path / "cf.json"
     rc, text, _ = _run([str(stack_logs[0]), "--set", "apf.time_to_react=1", "--json", str(out),
@@ -99,6 +102,7 @@ def test_counterfactual_replay_changes_the_commands(stack_logs, tmp_path, capsys
     assert "counterfactual (apf.time_to_react=1)" in text
 
 
+@pytest.mark.slow
 def test_counterfactual_alpha_and_preset(stack_logs):
     (run,) = flights.group_logs(stack_logs[:1])
     rec = flights.recorded_params(run.start)
@@ -115,6 +119,7 @@ def _ticks_of(path: Path) -> list[int]:
     return [i for i, line in enumerate(path.read_text().splitlines()) if '"kind":"tick"' in line]
 
 
+@pytest.mark.slow
 def test_altered_recorded_command_is_reported_at_its_tick(stack_logs, tmp_path, capsys):
     src = stack_logs[0]
     lines = src.read_text().splitlines(keepends=True)
@@ -142,6 +147,7 @@ def test_altered_recorded_command_is_reported_at_its_tick(stack_logs, tmp_path, 
     assert f"first divergence: tick {k}" in text
 
 
+@pytest.mark.slow
 def test_altered_recorded_memory_breaks_the_chain(stack_logs, tmp_path):
     # The paper preset never reads last_command, so the output stays the same; the chain
     # check still sees a memory that the previous tick did not produce.
@@ -161,6 +167,7 @@ def test_altered_recorded_memory_breaks_the_chain(stack_logs, tmp_path):
     assert rep.first_divergence.tick == k and rep.first_divergence.differs == ["input.memory"]
 
 
+@pytest.mark.slow
 def test_torn_last_line_replays(stack_logs, tmp_path):
     src = stack_logs[1]
     data = src.read_bytes()
@@ -176,6 +183,7 @@ def test_torn_last_line_replays(stack_logs, tmp_path):
     assert b.ticks == a.ticks - 1 and b.bit_exact and b.stop is None
 
 
+@pytest.mark.slow
 def test_rotated_parts_are_one_run(stack_logs, tmp_path, capsys):
     src = stack_logs[0]
     lines = src.read_text().splitlines(keepends=True)
@@ -195,6 +203,7 @@ def test_rotated_parts_are_one_run(stack_logs, tmp_path, capsys):
     assert rc == cli.EXIT_INPUT and f"{stem}.jsonl" in err and "start record" in err
 
 
+@pytest.mark.slow
 def test_plots_and_csv(stack_logs, tmp_path, capsys):
     plots = tmp_path / "plots"
     csv_path = tmp_path / "ticks.csv"

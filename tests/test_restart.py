@@ -9,6 +9,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from daemon_harness import run_cli, running_daemon, states_of, ticks
 
 from apfd.shell import flightlog
@@ -46,6 +48,7 @@ def check_killed_log(files: set[Path], killed_wall_s: float) -> None:
     assert read_run(files) == recs
 
 
+@pytest.mark.slow
 def test_sigkill_mid_flight_then_restart_holds_never_rearms_nor_lands(tmp_path):
     with running_daemon(tmp_path, FAST) as d:
         killed, first = kill_mid_flight(d, 10.0)
@@ -67,6 +70,7 @@ def test_sigkill_mid_flight_then_restart_holds_never_rearms_nor_lands(tmp_path):
     assert not [t for t in ticks(second) if t["sent"]]
 
 
+@pytest.mark.slow
 def test_sigkill_mid_flight_then_restart_resumes_the_mission_when_configured(tmp_path):
     mission = {"mission": {"altitude_m": 5, "waypoints": [{"north": 12, "east": 0}, {"north": 150, "east": 0}]},
                "safety": {"on_restart": "resume"}}
@@ -89,6 +93,7 @@ def test_sigkill_mid_flight_then_restart_resumes_the_mission_when_configured(tmp
     assert truth["north_m"] > north_at_kill and truth["armed"] and not truth["landed"]
 
 
+@pytest.mark.slow
 def test_restart_finding_the_pilot_in_charge_yields_and_never_touches_the_mode(tmp_path):
     LOITER = 5
     with running_daemon(tmp_path, FAST) as d:
@@ -105,6 +110,7 @@ def test_restart_finding_the_pilot_in_charge_yields_and_never_touches_the_mode(t
     assert status["counters"]["setpoints"] == frozen
 
 
+@pytest.mark.slow
 def test_log_rotation_and_file_cap_follow_the_config(tmp_path):
     cfg = {"mission": {"takeoff": False}, "log": {"max_bytes": 20000, "keep_files": 3}}
     with running_daemon(tmp_path, cfg) as d:
@@ -119,6 +125,7 @@ def test_log_rotation_and_file_cap_follow_the_config(tmp_path):
     assert list(flightlog.read(newest))[-1]["kind"] == "stop"
 
 
+@pytest.mark.slow
 def test_fsync_runs_off_the_writer_thread_within_the_interval_and_not_when_idle(tmp_path, monkeypatch):
     calls: list[tuple[float, int]] = []
     real = os.fsync

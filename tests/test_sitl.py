@@ -33,6 +33,7 @@ from apfd.shell import cli
 from apfd.shell import flightlog
 from apfd import config as config_mod
 from apfd.core.geo import GeoOrigin
+from apfd.sim import children
 from apfd.sim.control import FakeApControl
 
 SITL_BASE_PORT = 14550
@@ -67,7 +68,7 @@ def free_sitl_instance() -> int:
 @contextmanager
 def sitl_fake(instance: int, ready_timeout_s: float = 10.0) -> Iterator[tuple[dict, FakeApControl]]:
     """`apfd-fakeap --sitl --instance N` with only a control socket added: its ready line."""
-    proc = subprocess.Popen(
+    proc = children.popen(
         [sys.executable, "-m", "apfd.sim.fakeap", "--sitl", "--instance", str(instance), "--control", "0"],
         stdout=subprocess.PIPE, cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     assert proc.stdout is not None
@@ -98,7 +99,7 @@ def sitl_daemon(tmp: Path, instance: int, beacon_port: int) -> Iterator[subproce
     cmd = [sys.executable, "-m", "apfd", "--config", str(CONFIG), "--sitl", "--instance", str(instance),
            "--set", f"beacon.port={beacon_port}", "--set", f"log.dir={tmp / 'logs'}",
            "--set", "log.format=json"]
-    proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=REPO,
+    proc = children.popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=REPO,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         yield proc
@@ -188,6 +189,7 @@ def test_head_on_configs_fly_to_each_others_home_500_m_apart() -> None:
 # --- the flight --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_sitl_mode_waits_for_the_ekf_then_flies_the_mission_and_exits_0(tmp_path: Path) -> None:
     mission = yaml.safe_load(CONFIG.read_text())["mission"]
     goal = mission["waypoints"][-1]

@@ -27,6 +27,7 @@ GEOMETRIES = {
 BASE = {"beacon": {"freshness_s": 10.0}}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("geometry", list(GEOMETRIES))
 def test_combined_faults_keep_separation_with_the_safe_preset(tmp_path, geometry):
     path, legs = GEOMETRIES[geometry]

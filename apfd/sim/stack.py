@@ -31,6 +31,7 @@ from typing import Any, Callable
 import yaml
 
 from apfd.core.geo import GeoOrigin
+from apfd.sim import children
 
 LOOPBACK_BROADCAST = "127.255.255.255"
 TAKEOFF_ALLOWANCE_S = 40.0  # connect + EKF delay + arm + climb to 10 m, before the common start
@@ -160,7 +161,7 @@ def _merge(base: dict, own: dict) -> dict:
 def _spawn(cmd: list[str], log_path: Path) -> subprocess.Popen:
     log = open(log_path, "wb")
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    return children.popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
 
 def _stop(procs: list[subprocess.Popen], grace_s: float = 10.0) -> None:
