@@ -101,6 +101,9 @@ class MissionConfig:
     start_time_unix_s: float | None = opt(None, positive, "a Unix time in seconds, or null")
 
 
+NAMED_PARAMS = ("v_max", "d0", "ds", "alpha", "time_to_react")  # apf.KEY; the rest go in apf.overrides
+
+
 @dataclass(frozen=True)
 class ApfConfig:
     preset: str = opt("safe", lambda v: v in PRESETS, f"one of {sorted(PRESETS)}")
@@ -115,8 +118,7 @@ class ApfConfig:
 
     def params(self) -> ApfParams:
         """The controller parameters: the preset, then every value set here."""
-        named = {k: getattr(self, k) for k in ("v_max", "d0", "ds", "alpha", "time_to_react")
-                 if getattr(self, k) is not None}
+        named = {k: getattr(self, k) for k in NAMED_PARAMS if getattr(self, k) is not None}
         return make_params(self.preset, {**named, **self.overrides})
 
 

@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", choices=("none", "last"), default="none",
                    help=".tlog only: the mission target apfd is given (none: hover, so the command "
                         "is pure avoidance; last: each vehicle's final position)")
-    p.add_argument("--rate-hz", type=float, default=10.0, help=".tlog only: tick rate (default 10)")
+    p.add_argument("--rate-hz", type=float, default=tlog.RATE_HZ, help=f".tlog only: tick rate (default {tlog.RATE_HZ:g})")
     bar = p.add_mutually_exclusive_group()
     bar.add_argument("--progress", dest="progress", action="store_true", default=None,
                      help="always show the progress bar")

@@ -26,11 +26,13 @@ from apfd.core import tick
 from apfd.core.apf import ApfParams, ControllerMemory, Target
 from apfd.core.mission import Mission, Progress
 from apfd.core.presets import make_params
+from apfd.core.rounding import rounded as _r
 from apfd.core.supervisor import COMMANDING
 from apfd.replay.progress import ProgressBar
+from apfd.shell import flightlog
+from apfd.shell.flightlog import ReadCounts
 
 COMMANDING_STATES = frozenset(s.value for s in COMMANDING)
-NAMED_PARAMS = ("v_max", "d0", "ds", "alpha", "time_to_react")  # apf.X keys of the config
 MAX_DIFF_PATHS = 8
 _PART_RE = re.compile(r"^(?P<stem>.+?)(?:\.(?P<part>\d+))?\.jsonl$")
 
@@ -62,12 +64,6 @@ class RunLog:
     @property
     def size_bytes(self) -> int:
         return sum(f.size_bytes for f in self.files)
-
-
-@dataclass
-class ReadCounts:
-    torn_lines: int = 0  # incomplete last line (SIGKILL, power cut): skipped
-    garbled_lines: int = 0  # a complete line that is not JSON: skipped
 
 
 def _first_record(path: Path) -> dict | None:
@@ -133,28 +129,17 @@ def group_logs(paths: Sequence[str | Path]) -> list[RunLog]:
 
 def iter_records(run: RunLog, counts: ReadCounts,
                  on_bytes: Callable[[int], None] | None = None) -> Iterator[tuple[dict, Path, int]]:
-    """(record, file, line number) for every complete record of the run, parts in order.
-
-    Like :func:`apfd.shell.flightlog.read` (a torn last line or a garbled line is skipped), but
-    counted, and with where each record came from for the report.
-    """
+    """(record, file, line number) for every complete record of the run, parts in order
+    (read by :func:`apfd.shell.flightlog.read_numbered`: torn and garbled lines counted)."""
     done = 0
     for lf in run.files:
-        with open(lf.path, "rb") as f:
-            for lineno, raw in enumerate(f, 1):
-                done += len(raw)
-                if on_bytes is not None and lineno % 256 == 0:
-                    on_bytes(done)
-                if not raw.endswith(b"\n"):
-                    counts.torn_lines += 1
-                    break
-                try:
-                    rec = json.loads(raw)
-                except (json.JSONDecodeError, UnicodeDecodeError):
-                    counts.garbled_lines += 1
-                    continue
-                if isinstance(rec, dict):
-                    yield rec, lf.path, lineno
+        counts.bytes_read = 0
+        for lineno, rec in flightlog.read_numbered(lf.path, counts):
+            if on_bytes is not None and lineno % 256 == 0:
+                on_bytes(done + counts.bytes_read)
+            if isinstance(rec, dict):
+                yield rec, lf.path, lineno
+        done += counts.bytes_read
     if on_bytes is not None:
         on_bytes(done)
 
@@ -195,7 +180,7 @@ def _config_base(params: ApfParams) -> dict[str, Any]:
     for key, value in dataclasses.asdict(params).items():
         if key == "preset" or preset_values.get(key) == value:
             continue
-        if key in NAMED_PARAMS:
+        if key in config_mod.NAMED_PARAMS:
             section[key] = value  # named keys, so that --set apf.KEY replaces them
         else:
             overrides[key] = value
@@ -423,12 +408,6 @@ class RunReplay:
             "final_state": None if self.stop is None else self.stop.get("state"),
             "replay_ticks_per_s": _r(self.ticks / self.replay_wall_s, 0) if self.replay_wall_s > 0 else None,
         }
-
-
-def _r(x: Any, nd: int = 3) -> Any:
-    if isinstance(x, float):
-        return round(x, nd) if math.isfinite(x) else None
-    return x
 
 
 def _cmd(out_record: dict) -> list[float] | None:

@@ -43,16 +43,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from apfd import config as config_mod
 from apfd.core import adsb, tick
 from apfd.core.apf import ApfParams, ControllerMemory, Target
 from apfd.core.geo import GeoOrigin
 from apfd.core.mission import Mission, Progress
+from apfd.core.rounding import rounded as _r
 from apfd.core.state import NeighborState, OwnState
 
 AIRBORNE_REL_ALT_M = 1.0  # above home: in the air
 GAP_S = 2.0  # no sample for this long: the track has a hole, nothing is interpolated across
-TELEMETRY_TIMEOUT_S = 1.0  # as safety.telemetry_timeout_s: no fresh own position, no tick
-NEIGHBOR_TIMEOUT_S = 3.0  # as beacon.neighbor_timeout_s
+# The daemon's defaults: no fresh own position, no tick; neighbours forgotten after this.
+TELEMETRY_TIMEOUT_S = config_mod.SafetyConfig().telemetry_timeout_s
+NEIGHBOR_TIMEOUT_S = config_mod.BeaconConfig().neighbor_timeout_s
+RATE_HZ = config_mod.ApfConfig().rate_hz
 GCS_SYSIDS = frozenset({255})  # ground stations: never a vehicle
 
 
@@ -283,7 +287,7 @@ def _neighbor(tr: Track, k: int, t: float) -> NeighborState:
     return NeighborState(tr.sysid, n, e, d, vn, ve, vd, t - tr.t_s[k], "beacon")
 
 
-def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "none", rate_hz: float = 10.0,
+def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "none", rate_hz: float = RATE_HZ,
                    neighbor_timeout_s: float = NEIGHBOR_TIMEOUT_S, avoid: bool = True,
                    on_progress: Callable[[float, str], None] | None = None) -> dict[int, VehicleReplay]:
     """Run :func:`apfd.core.tick.step` for every vehicle at ``rate_hz`` while it is airborne.
@@ -358,12 +362,6 @@ def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "n
 
 # --------------------------------------------------------------------------------------
 # Summary (the JSON form; tables and plots: apfd.replay.report, apfd.replay.plots)
-
-def _r(x: Any, nd: int = 3) -> Any:
-    if isinstance(x, float):
-        return round(x, nd) if math.isfinite(x) else None
-    return x
-
 
 def summary(paths: Sequence[str | Path], tracks: dict[int, Track], origin: GeoOrigin, prs: list[Pair],
             reps: dict[int, VehicleReplay], params: ApfParams, sets: Sequence[str], target: str,
@@ -455,7 +453,7 @@ def traffic_pairs(tracks: dict[int, Track], traffic: dict[tuple[int, int], Track
 
 
 def analyse(paths: Sequence[str | Path], params: ApfParams, sets: Sequence[str] = (), target: str = "none",
-            rate_hz: float = 10.0, avoid: bool = True, on_progress: Callable[[float, str], None] | None = None):
+            rate_hz: float = RATE_HZ, avoid: bool = True, on_progress: Callable[[float, str], None] | None = None):
     """Read, reconstruct, compare: (summary dict, tracks, grid, per-vehicle replays)."""
     if target not in ("none", "last"):
         raise TlogError(f"target {target!r}: expected none or last")

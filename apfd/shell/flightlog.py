@@ -15,6 +15,7 @@ import json
 import os
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -136,13 +137,33 @@ class FlightLog:
                 self._file = None
 
 
-def read(path: str | Path) -> Iterator[dict[str, Any]]:
-    """Records of one log file; a torn (incomplete) last line is skipped, never an error."""
+@dataclass
+class ReadCounts:
+    """What :func:`read_numbered` skipped, and how far it got."""
+
+    torn_lines: int = 0  # incomplete last line (SIGKILL, power cut): skipped
+    garbled_lines: int = 0  # a complete line that is not JSON: skipped
+    bytes_read: int = 0
+
+
+def read_numbered(path: str | Path, counts: ReadCounts | None = None) -> Iterator[tuple[int, Any]]:
+    """(line number from 1, record) of one log file; a torn (incomplete) last line and a
+    garbled line are skipped, never an error, and counted in ``counts``."""
+    counts = counts if counts is not None else ReadCounts()
     with open(path, "rb") as f:
-        for raw in f:
+        for lineno, raw in enumerate(f, 1):
+            counts.bytes_read += len(raw)
             if not raw.endswith(b"\n"):
+                counts.torn_lines += 1
                 return  # torn last line from a kill or power cut
             try:
-                yield json.loads(raw)
+                yield lineno, json.loads(raw)
             except (json.JSONDecodeError, UnicodeDecodeError):
+                counts.garbled_lines += 1
                 continue  # a line garbled by a crash mid-write; the rest is still good
+
+
+def read(path: str | Path) -> Iterator[dict[str, Any]]:
+    """Records of one log file; a torn (incomplete) last line is skipped, never an error."""
+    for _, rec in read_numbered(path):
+        yield rec

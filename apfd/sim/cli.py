@@ -24,6 +24,7 @@ from apfd.config import ConfigError
 from apfd.sim import metrics, scenario as scenario_mod
 from apfd.sim.scenario import Scenario
 from apfd.sim.tracks import RunResult
+from apfd.core.rounding import rounded
 
 __all__ = ["main", "run_pair", "evaluate_pair", "parse_sweep", "sweep"]
 
@@ -149,16 +150,16 @@ def sweep(path: str, overrides: Sequence[str], key: str, values: Sequence[float]
         ex = rep.excess_times
         row = {
             key: value,
-            "min_separation_m": _round(rep.min_separation_m),
+            "min_separation_m": rounded(rep.min_separation_m),
             "loss_of_separation": rep.loss_of_separation,
             "deadlock": rep.deadlock,
-            "excess_time_median_s": _round(metrics._median(ex)) if ex else None,
-            "excess_time_worst_s": _round(max(ex)) if ex else None,
+            "excess_time_median_s": rounded(metrics._median(ex)) if ex else None,
+            "excess_time_worst_s": rounded(max(ex)) if ex else None,
             "completed": all(v.completed for v in rep.vehicles if v.completed is not None),
         }
         for v in rep.vehicles:
-            row[f"excess_time_s_{v.id}"] = _round(v.excess_time_s)
-            row[f"min_distance_m_{v.id}"] = _round(v.min_distance_m)
+            row[f"excess_time_s_{v.id}"] = rounded(v.excess_time_s)
+            row[f"min_distance_m_{v.id}"] = rounded(v.min_distance_m)
         rows.append(row)
         progress(f"sweep {i + 1}/{len(values)}: {text}: min separation {row['min_separation_m']} m, "
                  f"worst excess {row['excess_time_worst_s']} s")
@@ -172,10 +173,6 @@ def sweep(path: str, overrides: Sequence[str], key: str, values: Sequence[float]
         for r in rows:
             w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in fields})
     return rows
-
-
-def _round(x: float | None, nd: int = 3) -> float | None:
-    return None if x is None else round(x, nd)
 
 
 # --------------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from apfd.core.rounding import rounded as _r
 from apfd.sim.tracks import RunResult, Track
 
 __all__ = ["VehicleMetrics", "Report", "evaluate", "resample", "min_distances", "pair_distance_series",
@@ -83,10 +84,6 @@ class Report:
     @property
     def excess_times(self) -> list[float]:
         return [v.excess_time_s for v in self.vehicles if v.excess_time_s is not None]
-
-
-def _r(x: Any, nd: int = 3) -> Any:
-    return round(x, nd) if isinstance(x, float) and math.isfinite(x) else (None if isinstance(x, float) else x)
 
 
 def _round_dict(d: dict) -> dict:
