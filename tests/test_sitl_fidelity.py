@@ -158,6 +158,16 @@ def test_daemon_configs_validate_under_sitl_and_keep_the_scenario(preset: str, t
         assert len(cfg.mission.waypoints) == 1 and cfg.mission.land_at_end
 
 
+def test_per_vehicle_altitude_and_start_delay_go_into_the_daemon_config(tmp_path: Path) -> None:
+    scen = scenario_mod.load(HEAD_ON, ("vehicles.1.altitude_m=25", "vehicles.1.start_delay_s=4"))
+    raw = sf.daemon_config(scen, scen.vehicle(1), 2e9, 47999, None, tmp_path)
+    assert raw["mission"]["altitude_m"] == 25 and raw["mission"]["start_time_unix_s"] == 2e9 + 4
+    raw0 = sf.daemon_config(scen, scen.vehicle(0), 2e9, 47999, None, tmp_path)
+    assert raw0["mission"]["altitude_m"] == 10 and raw0["mission"]["start_time_unix_s"] == 2e9
+    with pytest.raises(sf.NotFlyable, match="vehicle 1: start_altitude_m 30"):
+        sf.sitl_ready(scenario_mod.load(HEAD_ON, ("vehicles.1.start_altitude_m=30",)))
+
+
 def test_scenario_for_off_is_the_reference_under_the_same_name() -> None:
     scen = scenario_mod.load(HEAD_ON)
     off = sf.scenario_for(scen, "off")
