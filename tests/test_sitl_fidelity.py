@@ -183,11 +183,14 @@ def test_faults_sitl_cannot_fly_are_dropped_on_both_sides_and_noted() -> None:
 
 # --- bad input: exit 2, one line ---------------------------------------------------------
 
-def _run(args: list[str], env_extra: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k != "ARDUCOPTER"}
-    env["PATH"] = str(Path(sys.executable).parent) + ":/usr/bin:/bin"  # no arducopter on it
-    env.update(env_extra or {})
-    return subprocess.run([sys.executable, str(TOOL), *args], capture_output=True, text=True, env=env, timeout=60)
+def _main(args: list[str], monkeypatch, capsys, env: dict[str, str] | None = None):
+    monkeypatch.delenv("ARDUCOPTER", raising=False)
+    monkeypatch.setenv("PATH", str(Path(sys.executable).parent) + ":/usr/bin:/bin")  # no arducopter on it
+    for k, v in (env or {}).items():
+        monkeypatch.setenv(k, v)
+    code = sf.main(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
 
 
 @pytest.mark.parametrize("args, env, message", [
@@ -198,24 +201,36 @@ def _run(args: list[str], env_extra: dict[str, str] | None = None) -> subprocess
     (["missing.yaml"], None, "missing.yaml: no such scenario file"),
     (["--presets", "off,bogus", str(HEAD_ON)], None, "unknown preset 'bogus'"),
     (["--seed", "x", str(HEAD_ON)], None, "--seed: invalid int value"),
+    (["--first-instance", "9999", str(HEAD_ON)], None, "--first-instance 9999: expected 0.."),
 ])
-def test_bad_input_exits_2_with_one_line(args, env, message) -> None:
-    proc = _run(args, env)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and message in lines[0] and "Traceback" not in proc.stderr
-    assert proc.stdout == ""
+def test_bad_input_exits_2_with_one_line(args, env, message, monkeypatch, capsys) -> None:
+    code, out, err = _main(args, monkeypatch, capsys, env)
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and out == ""
 
 
-def test_from_json_re_renders_the_markdown(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_the_command_itself_exits_2_with_one_line_without_a_binary() -> None:
+    env = {k: v for k, v in os.environ.items() if k != "ARDUCOPTER"}
+    env["PATH"] = str(Path(sys.executable).parent) + ":/usr/bin:/bin"
+    proc = subprocess.run([sys.executable, str(TOOL), str(HEAD_ON)], capture_output=True, text=True, env=env,
+                          timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        "sitl_fidelity: no arducopter binary: give --arducopter PATH (build it as "
+        "notes/ardupilot-sitl-build.md says; it is not part of CI)"]
+
+
+def test_from_json_re_renders_the_markdown(tmp_path: Path, monkeypatch, capsys) -> None:
     import datetime as dt
     doc = sf.document(_rows(), {"version": "ArduCopter V4.6.0-dev (x)", "git_describe": None}, "abc",
                       dt.datetime(2026, 12, 15, tzinfo=dt.timezone.utc))
     src = tmp_path / "f.json"
     src.write_text(json.dumps(doc))
     md = tmp_path / "f.md"
-    assert _run(["--from-json", str(src), "--md", str(md)]).returncode == 0
+    assert _main(["--from-json", str(src), "--md", str(md)], monkeypatch, capsys)[0] == 0
     assert md.read_text() == sf.render_markdown(doc)
     src.write_text("{}")
-    bad = _run(["--from-json", str(src), "--md", str(md)])
-    assert bad.returncode == 2 and "not a apfd.sitl-fidelity/1 file" in bad.stderr
+    code, _, err = _main(["--from-json", str(src), "--md", str(md)], monkeypatch, capsys)
+    assert code == 2 and "not a apfd.sitl-fidelity/1 file" in err
