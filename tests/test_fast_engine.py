@@ -51,7 +51,7 @@ def test_single_vehicle_reference_completes_in_a_sane_time():
     tr = r.tracks[0]
     assert tr.completed and tr.landed
     # Cruise at 10 m/s at best, and LAND descends the whole 10 m at LAND_SPEED (0.5 m/s):
-    lower = length_m / 10.0 + alt_m / DEFAULT_PARAMS.LAND_SPEED
+    lower = length_m / 10.0 + alt_m / DEFAULT_PARAMS.LAND_SPEED_M_S
     # eq. 1 halves the speed inside d0 and creeps inside ds (a few tens of seconds at most)
     assert lower < tr.total_time_s < lower + 40.0
     # it ended on the ground at its waypoint, disarmed, after reaching it
@@ -69,7 +69,7 @@ def test_mission_done_then_land_then_disarm():
     # LAND from 10 m at 0.5 m/s takes about 20 s after the waypoint
     assert 18.0 < tr.t_landed_s - t_arrived < 25.0
     descending = [tr.vd_m_s[i] for i in range(i_arrived + 5, len(tr) - 5)]
-    assert max(descending) == pytest.approx(DEFAULT_PARAMS.LAND_SPEED, abs=0.05)
+    assert max(descending) == pytest.approx(DEFAULT_PARAMS.LAND_SPEED_M_S, abs=0.05)
 
 
 def test_avoid_false_vehicle_flies_as_if_alone():

@@ -52,8 +52,8 @@ def test_parked_vehicle_does_not_move():
 
 
 def test_params_are_documented_ardupilot_defaults():
-    assert (P.WPNAV_SPEED, P.WPNAV_ACCEL, P.WPNAV_SPEED_DN) == (10.0, 2.5, 1.5)
-    assert (P.PILOT_SPEED_UP, P.LAND_SPEED, P.LAND_ALT_LOW, P.GUID_TIMEOUT) == (2.5, 0.5, 10.0, 3.0)
+    assert (P.WPNAV_SPEED_M_S, P.WPNAV_ACCEL_M_S2, P.WPNAV_SPEED_DN_M_S) == (10.0, 2.5, 1.5)
+    assert (P.PILOT_SPEED_UP_M_S, P.LAND_SPEED_M_S, P.LAND_ALT_LOW_M, P.GUID_TIMEOUT) == (2.5, 0.5, 10.0, 3.0)
     assert m.Mode.GUIDED == 4 and m.Mode.LOITER == 5 and m.Mode.RTL == 6
     assert m.Mode.LAND == 9 and m.Mode.BRAKE == 17 and m.Mode.STABILIZE == 0
 
@@ -70,7 +70,7 @@ def test_takeoff_climb_rate_limited_by_pilot_speed_up():
     for _ in range(round(20 / DT)):
         s = m.step(s, P, DT)
         fastest = max(fastest, -s.vd_m_s)
-    assert fastest == pytest.approx(P.PILOT_SPEED_UP, abs=0.01)
+    assert fastest == pytest.approx(P.PILOT_SPEED_UP_M_S, abs=0.01)
 
 
 @pytest.mark.parametrize(
@@ -95,24 +95,24 @@ def test_velocity_lag_and_acceleration_limit():
         s = m.step(m.set_velocity_setpoint(s, 10.0, 0.0, 0.0).state, P, DT)
         max_accel = max(max_accel, (s.vn_m_s - prev) / DT)
         prev = s.vn_m_s
-    assert max_accel == pytest.approx(P.WPNAV_ACCEL, rel=1e-6)  # the limit binds...
+    assert max_accel == pytest.approx(P.WPNAV_ACCEL_M_S2, rel=1e-6)  # the limit binds...
     # ...and the lag takes over near the target: the last metre per second comes slower.
     t95, s = time_until(s, lambda x: x.vn_m_s >= 9.5, setpoint=(10.0, 0.0, 0.0))
     t99, s = time_until(s, lambda x: x.vn_m_s >= 9.9, setpoint=(10.0, 0.0, 0.0))
-    assert (9.9 - 9.5) / t99 < P.WPNAV_ACCEL * 0.5
+    assert (9.9 - 9.5) / t99 < P.WPNAV_ACCEL_M_S2 * 0.5
     s = run(s, 5.0, setpoint=(10.0, 0.0, 0.0))
     assert s.vn_m_s == pytest.approx(10.0, abs=1e-3) and abs(s.ve_m_s) < 1e-9
 
 
 def test_horizontal_speed_limited_to_wpnav_speed():
     s = run(hovering(10.0), 15.0, setpoint=(30.0, 30.0, 0.0))
-    assert s.speed_m_s == pytest.approx(P.WPNAV_SPEED, abs=1e-3)
+    assert s.speed_m_s == pytest.approx(P.WPNAV_SPEED_M_S, abs=1e-3)
     assert s.vn_m_s == pytest.approx(s.ve_m_s, abs=1e-6)  # direction kept
 
 
 def test_descent_limited_to_wpnav_speed_dn():
     s = run(hovering(30.0), 8.0, setpoint=(0.0, 0.0, 5.0))
-    assert s.vd_m_s == pytest.approx(P.WPNAV_SPEED_DN, abs=1e-3)
+    assert s.vd_m_s == pytest.approx(P.WPNAV_SPEED_DN_M_S, abs=1e-3)
 
 
 def test_setpoint_dropped_after_guid_timeout():
@@ -162,9 +162,9 @@ def test_land_from_10m_takes_about_20s_and_disarms():
 def test_land_from_high_is_fast_then_slow():
     s = m.set_mode(hovering(30.0), m.Mode.LAND).state
     s = run(s, 8.0)
-    assert s.vd_m_s == pytest.approx(P.WPNAV_SPEED_DN, abs=0.01)
+    assert s.vd_m_s == pytest.approx(P.WPNAV_SPEED_DN_M_S, abs=0.01)
     _, s = time_until(s, lambda x: x.altitude_m < 5.0)
-    assert s.vd_m_s == pytest.approx(P.LAND_SPEED, abs=0.01)
+    assert s.vd_m_s == pytest.approx(P.LAND_SPEED_M_S, abs=0.01)
 
 
 def test_rtl_climbs_returns_home_and_lands():
@@ -175,11 +175,11 @@ def test_rtl_climbs_returns_home_and_lands():
     for _ in range(round(120 / DT)):
         s = m.step(s, P, DT)
         top = max(top, s.altitude_m)
-        assert s.speed_m_s <= P.WPNAV_SPEED + 1e-9
+        assert s.speed_m_s <= P.WPNAV_SPEED_M_S + 1e-9
         if not s.armed:
             break
     assert not s.armed and s.landed
-    assert top == pytest.approx(P.RTL_ALT, abs=0.2)
+    assert top == pytest.approx(P.RTL_ALT_M, abs=0.2)
     assert math.hypot(s.north_m - 5.0, s.east_m - 7.0) < 1.0
 
 
@@ -206,7 +206,7 @@ def test_setpoint_yaw_slews_at_atc_slew_yaw():
     s = hovering(10.0)
     assert s.yaw_deg == 0.0
     s = run(s, 1.0, setpoint=(0.0, 0.0, 0.0, 90.0))
-    assert s.yaw_deg == pytest.approx(P.ATC_SLEW_YAW * 1.0, abs=1.5)
+    assert s.yaw_deg == pytest.approx(P.ATC_SLEW_YAW_DEG_S * 1.0, abs=1.5)
     s = run(s, 2.0, setpoint=(0.0, 0.0, 0.0, 90.0))
     assert s.yaw_deg == pytest.approx(90.0)
 

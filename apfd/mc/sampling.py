@@ -47,7 +47,7 @@ from apfd.sim.scenario import Scenario
 __all__ = ["Encounter", "encounter", "run_seed", "MAX_ATTEMPTS"]
 
 MAX_ATTEMPTS = 20
-_ACCEL_M_S2 = DEFAULT_PARAMS.WPNAV_ACCEL
+_ACCEL_M_S2 = DEFAULT_PARAMS.WPNAV_ACCEL_M_S2
 _VEL_TC_S = DEFAULT_PARAMS.vel_tc_s
 _MIN_ALTITUDE_M = 5.0
 _LEG_STEP_M = 25.0

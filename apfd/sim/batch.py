@@ -585,7 +585,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
     # model constants, through math as model.step computes them
     gain = (1.0 - math.exp(-DT / vp.vel_tc_s)) / DT
     z_gain = 1.0 - math.exp(-DT / vp.vel_z_tc_s)
-    land_high = vp.LAND_SPEED_HIGH if vp.LAND_SPEED_HIGH > 0.0 else vp.WPNAV_SPEED_DN
+    land_high = vp.LAND_SPEED_HIGH_M_S if vp.LAND_SPEED_HIGH_M_S > 0.0 else vp.WPNAV_SPEED_DN_M_S
 
     def telemetry(sel: np.ndarray) -> None:
         own = F.own
@@ -813,10 +813,10 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
         te = np.where(fly, F.sp_ve_m_s[sel], 0.0)
         target_down = np.where(fly | dropped | land, down, F.target_down_m[sel])
         F.guided_velocity[sel] = F.guided_velocity[sel] & ~dropped
-        vd_t = np.where(land, np.where(-down > vp.LAND_ALT_LOW, land_high, vp.LAND_SPEED), F.sp_vd_m_s[sel])
-        speed_dn = np.where(land, np.maximum(vp.WPNAV_SPEED_DN, vd_t), vp.WPNAV_SPEED_DN)
-        accel_h = vp.WPNAV_ACCEL
-        vmax = vp.WPNAV_SPEED
+        vd_t = np.where(land, np.where(-down > vp.LAND_ALT_LOW_M, land_high, vp.LAND_SPEED_M_S), F.sp_vd_m_s[sel])
+        speed_dn = np.where(land, np.maximum(vp.WPNAV_SPEED_DN_M_S, vd_t), vp.WPNAV_SPEED_DN_M_S)
+        accel_h = vp.WPNAV_ACCEL_M_S2
+        vmax = vp.WPNAV_SPEED_M_S
         t_speed = hypot(tn, te)
         over = t_speed > vmax
         tn = np.where(over, tn * vmax / t_speed, tn)
@@ -829,10 +829,10 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
         ae = np.where(over, ae * accel_h / a, ae)
         vn = vn0 + an * DT
         ve = ve0 + ae * DT
-        vd_t = np.where(fly | land, vd_t, _sqrt_controller(target_down - down, vp.PSC_POSZ_P, vp.WPNAV_ACCEL_Z))
-        vd_t = np.where(vd_t < -vp.PILOT_SPEED_UP, -vp.PILOT_SPEED_UP, np.where(vd_t > speed_dn, speed_dn, vd_t))
+        vd_t = np.where(fly | land, vd_t, _sqrt_controller(target_down - down, vp.PSC_POSZ_P, vp.WPNAV_ACCEL_Z_M_S2))
+        vd_t = np.where(vd_t < -vp.PILOT_SPEED_UP_M_S, -vp.PILOT_SPEED_UP_M_S, np.where(vd_t > speed_dn, speed_dn, vd_t))
         az = (vd_t - vd0) * z_gain / DT
-        az = np.where(az > vp.WPNAV_ACCEL_Z, vp.WPNAV_ACCEL_Z, np.where(az < -vp.WPNAV_ACCEL_Z, -vp.WPNAV_ACCEL_Z, az))
+        az = np.where(az > vp.WPNAV_ACCEL_Z_M_S2, vp.WPNAV_ACCEL_Z_M_S2, np.where(az < -vp.WPNAV_ACCEL_Z_M_S2, -vp.WPNAV_ACCEL_Z_M_S2, az))
         vd = vd0 + az * DT
         north = F.north_m[sel] + 0.5 * (vn0 + vn) * DT
         east = F.east_m[sel] + 0.5 * (ve0 + ve) * DT

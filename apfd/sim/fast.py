@@ -331,7 +331,7 @@ def setup(scenario: Scenario, seed: int, vehicle_params: model.VehicleParams = m
     the cutoff is on, and the beacon delivery radius (the batch engine starts from this too)."""
     f = scenario.faults
     rng = random.Random(seed)
-    speed_bound = vehicle_params.WPNAV_SPEED  # the model never flies faster horizontally
+    speed_bound = vehicle_params.WPNAV_SPEED_M_S  # the model never flies faster horizontally
     vehicles: list[_Vehicle] = []
     for i, spec in enumerate(scenario.vehicles):
         v = _Vehicle(spec, scenario.params_for(spec), scenario.altitude_for(spec), scenario.start_altitude_for(spec),
@@ -367,7 +367,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
     f = scenario.faults
     limit_s = max_time_s or scenario.max_time_s or 3.0 * estimate_time_s(scenario)
     seed_key = _mix64(seed & _M64)
-    speed_bound = vehicle_params.WPNAV_SPEED  # the model never flies faster horizontally
+    speed_bound = vehicle_params.WPNAV_SPEED_M_S  # the model never flies faster horizontally
     vehicles, cut_on, deliver_r = setup(scenario, seed, vehicle_params, cutoff, arrival_radius_m)
     for v in vehicles:
         v.sample_telemetry()

@@ -151,46 +151,46 @@ RTL_CLIMB, RTL_RETURN, RTL_LOITER, RTL_LAND = 0, 1, 2, 3
 class VehicleParams:
     """ArduCopter parameters that shape the flight, in SI units (ArduPilot's default in brackets).
 
-    Each field is named after its ArduPilot parameter; ArduPilot stores most of them in cm
-    or cm/s, here they are metres and m/s.
+    Each field is named after its ArduPilot parameter, with the unit appended where ours
+    (SI) differs from ArduPilot's (cm, cm/s, ms, cdeg/s): ``WPNAV_SPEED_M_S`` is WPNAV_SPEED.
     """
 
     #: WPNAV_SPEED [1000 cm/s]: horizontal speed limit in GUIDED / RTL.
-    WPNAV_SPEED: float = 10.0
+    WPNAV_SPEED_M_S: float = 10.0
     #: WPNAV_ACCEL [250 cm/s²]: horizontal acceleration limit in GUIDED / RTL / LAND.
-    WPNAV_ACCEL: float = 2.5
+    WPNAV_ACCEL_M_S2: float = 2.5
     #: WPNAV_SPEED_DN [150 cm/s]: descent speed limit.
-    WPNAV_SPEED_DN: float = 1.5
+    WPNAV_SPEED_DN_M_S: float = 1.5
     #: PILOT_SPEED_UP [250 cm/s]: climb speed limit (takeoff and setpoints).
-    PILOT_SPEED_UP: float = 2.5
+    PILOT_SPEED_UP_M_S: float = 2.5
     #: WPNAV_ACCEL_Z [100 cm/s²]: vertical acceleration limit.
-    WPNAV_ACCEL_Z: float = 1.0
+    WPNAV_ACCEL_Z_M_S2: float = 1.0
     #: PSC_POSZ_P [1.0 1/s]: altitude-hold gain of the square-root controller.
     PSC_POSZ_P: float = 1.0
     #: PSC_POSXY_P [1.0 1/s]: horizontal position gain (RTL's approach to home).
     PSC_POSXY_P: float = 1.0
     #: LOIT_BRK_ACCEL [250 cm/s²]: braking in LOITER, POSHOLD and the pilot modes.
-    LOIT_BRK_ACCEL: float = 2.5
+    LOIT_BRK_ACCEL_M_S2: float = 2.5
     #: BRAKE mode's deceleration (ArduCopter's fixed BRAKE_MODE_DECEL_RATE, 750 cm/s²).
     BRAKE_DECEL_M_S2: float = 7.5
     #: LAND_SPEED [50 cm/s]: final descent speed below LAND_ALT_LOW.
-    LAND_SPEED: float = 0.5
+    LAND_SPEED_M_S: float = 0.5
     #: LAND_SPEED_HIGH [0 cm/s]: descent above LAND_ALT_LOW; 0 means WPNAV_SPEED_DN.
-    LAND_SPEED_HIGH: float = 0.0
+    LAND_SPEED_HIGH_M_S: float = 0.0
     #: LAND_ALT_LOW [1000 cm]: altitude below which LAND slows to LAND_SPEED.
-    LAND_ALT_LOW: float = 10.0
+    LAND_ALT_LOW_M: float = 10.0
     #: GUID_TIMEOUT [3 s]: a GUIDED velocity setpoint older than this is dropped.
     GUID_TIMEOUT: float = 3.0
     #: RTL_ALT [1500 cm]: RTL climbs to this altitude first if it is lower.
-    RTL_ALT: float = 15.0
+    RTL_ALT_M: float = 15.0
     #: RTL_SPEED [0 cm/s]: RTL's horizontal speed; 0 means WPNAV_SPEED.
-    RTL_SPEED: float = 0.0
+    RTL_SPEED_M_S: float = 0.0
     #: RTL_LOIT_TIME [5000 ms]: hover over home before the final descent.
-    RTL_LOIT_TIME: float = 5.0
+    RTL_LOIT_TIME_S: float = 5.0
     #: DISARM_DELAY [10 s]: armed and landed this long, the vehicle disarms itself (0 = never).
     DISARM_DELAY: float = 10.0
     #: ATC_SLEW_YAW [6000 cdeg/s]: yaw rate limit towards a setpoint's yaw.
-    ATC_SLEW_YAW: float = 60.0
+    ATC_SLEW_YAW_DEG_S: float = 60.0
     #: Model only (no ArduPilot parameter): time constant of the velocity lag, standing in
     #: for ArduCopter's jerk limiting and attitude response.
     vel_tc_s: float = 0.5
@@ -458,35 +458,35 @@ def step(state: VehicleState, params: VehicleParams, dt_s: float) -> VehicleStat
     taking_off = state.taking_off
     guided_velocity = state.guided_velocity
     yaw = state.yaw_deg
-    speed_up = p.PILOT_SPEED_UP
-    speed_dn = p.WPNAV_SPEED_DN
+    speed_up = p.PILOT_SPEED_UP_M_S
+    speed_dn = p.WPNAV_SPEED_DN_M_S
     landing = False
 
     # --- targets for this mode: horizontal velocity (tn, te), accel limit, vertical speed ---
     tn = te = 0.0
-    accel_h = p.LOIT_BRK_ACCEL
+    accel_h = p.LOIT_BRK_ACCEL_M_S2
     vd_target: float | None = None  # None: hold target_down with the sqrt controller
     if mode == Mode.GUIDED:
-        accel_h = p.WPNAV_ACCEL
+        accel_h = p.WPNAV_ACCEL_M_S2
         if guided_velocity:
             if sp_age <= p.GUID_TIMEOUT:
                 tn, te, vd_target = state.sp_vn_m_s, state.sp_ve_m_s, state.sp_vd_m_s
                 target_down = down  # so that a timeout holds the altitude reached
                 if state.sp_yaw_deg is not None:
-                    yaw = _slew_yaw(yaw, state.sp_yaw_deg, p.ATC_SLEW_YAW * dt_s)
+                    yaw = _slew_yaw(yaw, state.sp_yaw_deg, p.ATC_SLEW_YAW_DEG_S * dt_s)
             else:
                 guided_velocity = False  # dropped: brake and hold here
                 target_down = down
     elif mode == Mode.BRAKE:
         accel_h = p.BRAKE_DECEL_M_S2
     elif mode == Mode.LAND:
-        accel_h = p.WPNAV_ACCEL
+        accel_h = p.WPNAV_ACCEL_M_S2
         landing = True
     elif mode in _RTL_MODES:
-        accel_h = p.WPNAV_ACCEL
+        accel_h = p.WPNAV_ACCEL_M_S2
         if rtl_phase == RTL_CLIMB:
             # target_down_m is the altitude at mode entry: climb to RTL_ALT only if lower.
-            target_down = min(target_down, -p.RTL_ALT)
+            target_down = min(target_down, -p.RTL_ALT_M)
             if abs(down - target_down) < 0.2 and abs(state.vd_m_s) < 0.2:
                 rtl_phase, phase_s = RTL_RETURN, 0.0
         elif rtl_phase == RTL_RETURN:
@@ -496,24 +496,24 @@ def step(state: VehicleState, params: VehicleParams, dt_s: float) -> VehicleStat
             if dist < 0.3 and state.speed_m_s < 0.2:
                 rtl_phase, phase_s = RTL_LOITER, 0.0
             elif dist > 1e-9:
-                rtl_speed = p.RTL_SPEED if p.RTL_SPEED > 0.0 else p.WPNAV_SPEED
-                v = min(rtl_speed, _sqrt_controller(dist, p.PSC_POSXY_P, p.WPNAV_ACCEL))
+                rtl_speed = p.RTL_SPEED_M_S if p.RTL_SPEED_M_S > 0.0 else p.WPNAV_SPEED_M_S
+                v = min(rtl_speed, _sqrt_controller(dist, p.PSC_POSXY_P, p.WPNAV_ACCEL_M_S2))
                 tn, te = dn / dist * v, de / dist * v
         elif rtl_phase == RTL_LOITER:
-            if phase_s >= p.RTL_LOIT_TIME:
+            if phase_s >= p.RTL_LOIT_TIME_S:
                 rtl_phase, phase_s = RTL_LAND, 0.0
         if rtl_phase == RTL_LAND:
             landing = True
     # else: LOITER, POSHOLD and the pilot modes hover at LOIT_BRK_ACCEL.
 
     if landing:
-        high = p.LAND_SPEED_HIGH if p.LAND_SPEED_HIGH > 0.0 else p.WPNAV_SPEED_DN
-        vd_target = high if alt > p.LAND_ALT_LOW else p.LAND_SPEED
+        high = p.LAND_SPEED_HIGH_M_S if p.LAND_SPEED_HIGH_M_S > 0.0 else p.WPNAV_SPEED_DN_M_S
+        vd_target = high if alt > p.LAND_ALT_LOW_M else p.LAND_SPEED_M_S
         speed_dn = max(speed_dn, vd_target)
         target_down = down
 
     # --- horizontal: first-order lag towards the target, then the acceleration limit ---
-    vmax = p.WPNAV_SPEED
+    vmax = p.WPNAV_SPEED_M_S
     t_speed = math.hypot(tn, te)
     if t_speed > vmax:
         tn, te = tn * vmax / t_speed, te * vmax / t_speed
@@ -527,17 +527,17 @@ def step(state: VehicleState, params: VehicleParams, dt_s: float) -> VehicleStat
 
     # --- vertical ---
     if vd_target is None:
-        vd_target = _sqrt_controller(target_down - down, p.PSC_POSZ_P, p.WPNAV_ACCEL_Z)
+        vd_target = _sqrt_controller(target_down - down, p.PSC_POSZ_P, p.WPNAV_ACCEL_Z_M_S2)
     if vd_target < -speed_up:
         vd_target = -speed_up
     elif vd_target > speed_dn:
         vd_target = speed_dn
     vd0 = state.vd_m_s
     az = (vd_target - vd0) * (1.0 - math.exp(-dt_s / p.vel_z_tc_s)) / dt_s
-    if az > p.WPNAV_ACCEL_Z:
-        az = p.WPNAV_ACCEL_Z
-    elif az < -p.WPNAV_ACCEL_Z:
-        az = -p.WPNAV_ACCEL_Z
+    if az > p.WPNAV_ACCEL_Z_M_S2:
+        az = p.WPNAV_ACCEL_Z_M_S2
+    elif az < -p.WPNAV_ACCEL_Z_M_S2:
+        az = -p.WPNAV_ACCEL_Z_M_S2
     vd = vd0 + az * dt_s
 
     north = state.north_m + 0.5 * (vn0 + vn) * dt_s
