@@ -19,7 +19,9 @@ import json
 import logging
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -28,6 +30,7 @@ from apfd.config import ConfigError
 from apfd.core.presets import PRESETS
 from apfd.mc import model as model_mod, stats
 from apfd.mc.runner import OFF, run_batch
+from apfd.mc import store
 from apfd.mc.store import RESULTS, RunMeta, open_results
 
 __all__ = ["main", "build_parser", "plan_batches", "CONNECT_TIMEOUT_S"]
@@ -167,8 +170,16 @@ class _Dask:
                                "start some with `dask worker " + scheduler + "`") from None
         else:
             n = workers if workers is not None else (os.cpu_count() or 1)
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                        scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
+            # The worker processes start with Ctrl-C ignored (an ignored signal stays ignored in a
+            # child): Ctrl-C reaches the whole process group, and it is this process that stops
+            # them, after the last whole batch is on disk, instead of each dying with a traceback.
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                            scheduler_port=0, dashboard_address="127.0.0.1:0",
+                                            silence_logs=logging.ERROR)
+            finally:
+                signal.signal(signal.SIGINT, previous)
             self.client = Client(self.cluster)
         self.n_workers = len(self.client.scheduler_info()["workers"])
 
@@ -198,8 +209,14 @@ class _Dask:
 
 # --------------------------------------------------------------------------------------
 
+def _terminate(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)  # a service manager's stop: the same clean stop as Ctrl-C
     try:
         return _main(args)
     except (ConfigError, BadInput) as exc:
@@ -230,6 +247,8 @@ def _main(args: argparse.Namespace) -> int:
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     executor = None
     interrupted = False
+    n_workers = 0
+    started = _utc_now()
     t0 = t_ready = time.monotonic()
     busy_s = 0.0
     try:
@@ -263,6 +282,12 @@ def _main(args: argparse.Namespace) -> int:
                 pass
     wall = time.monotonic() - t0
     flying = time.monotonic() - t_ready
+    store.append_run_record(out, {
+        "started_utc": started, "ended_utc": _utc_now(), "status": "interrupted" if interrupted else "complete",
+        "presets": presets, "encounters": args.encounters, "to_fly": len(jobs), "flown_rows": rf.rows_written,
+        "workers": n_workers, "scheduler": args.scheduler, "wall_s": round(wall, 2),
+        "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2), "apfd_commit": _commit(),
+        "load_average": list(os.getloadavg())})
     if interrupted:
         print(f"\napfd-mc: interrupted; what finished is in {out / RESULTS}: continue with --resume",
               file=sys.stderr)
@@ -287,6 +312,23 @@ def _main(args: argparse.Namespace) -> int:
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
             Path(args.json).write_text(text + "\n")
     return 0
+
+
+def _utc_now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def _commit() -> str | None:
+    """The code that flew: APFD_COMMIT if set (a snapshot), else the package's git HEAD."""
+    if os.environ.get("APFD_COMMIT"):
+        return os.environ["APFD_COMMIT"]
+    import subprocess
+    try:
+        r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                           text=True, timeout=5)
+        return r.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 def _f(x: float | None, fmt: str = ".2e") -> str:

@@ -19,11 +19,12 @@ from typing import Any, Iterator
 
 from apfd.config import ConfigError
 
-__all__ = ["RunMeta", "ResultsFile", "open_results", "read_rows", "canonical_rows", "RESULTS", "META",
-           "TIMING_FIELDS"]
+__all__ = ["RunMeta", "ResultsFile", "open_results", "read_rows", "canonical_rows", "append_run_record",
+           "read_run_records", "RESULTS", "META", "RUNS", "TIMING_FIELDS"]
 
 RESULTS = "results.jsonl"
 META = "run.json"
+RUNS = "runs.jsonl"  # one record per apfd-mc invocation on the directory: when, what, how long, which code
 TIMING_FIELDS = ("wall_s",)  # differ from run to run; everything else is the result
 
 
@@ -48,11 +49,13 @@ class ResultsFile:
     path: Path
     done: dict[int, set[str]] = field(default_factory=dict)  # encounter -> presets with a row
     ref_times: dict[int, list] = field(default_factory=dict)  # encounter -> its off row's ref_times_s
+    rows_written: int = 0
     _fh: Any = None
 
     def append(self, rows: list[dict[str, Any]]) -> None:
         if not rows:
             return
+        self.rows_written += len(rows)
         text = "".join(json.dumps(r, separators=(",", ":"), allow_nan=False) + "\n" for r in rows)
         self._fh.write(text)
         self._fh.flush()
@@ -114,6 +117,16 @@ def open_results(out_dir: Path, meta: RunMeta, resume: bool) -> ResultsFile:
     os.replace(tmp, out_dir / META)
     rf._fh = open(results, "a", encoding="utf-8")
     return rf
+
+
+def append_run_record(out_dir: Path, record: dict[str, Any]) -> None:
+    with open(out_dir / RUNS, "a", encoding="utf-8") as fh:
+        fh.write(json.dumps(record, default=str) + "\n")
+
+
+def read_run_records(out_dir: Path) -> list[dict[str, Any]]:
+    p = out_dir / RUNS
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()] if p.exists() else []
 
 
 def _cut_partial_line(path: Path) -> None:
