@@ -763,5 +763,5 @@ def _lateness_summary(values: list[float]) -> dict[str, float]:
 
 
 def run(cfg: Config) -> int:
-    logsetup.configure(cfg.log.format, cfg.log.level)
+    logsetup.configure(cfg.log.format, cfg.log.level, vehicle_id=cfg.vehicle.id)
     return asyncio.run(Daemon(cfg).run())

@@ -49,7 +49,6 @@ class Telemetry:
     rel_alt_m: float = math.nan
     position_s: float = 0.0
     vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    velocity_s: float = 0.0
     heading_deg: float = 0.0
     armed: bool = False
     armed_s: float = 0.0
@@ -57,15 +56,10 @@ class Telemetry:
     flight_mode_s: float = 0.0
     gps_fix: int = 0
     satellites: int = 0
-    gps_s: float = 0.0
     gps_h_acc_m: float = math.nan  # GPS_RAW_INT h_acc: the receiver's horizontal uncertainty
-    raw_gps_s: float = 0.0
     in_air: bool = False
     in_air_s: float = 0.0
     global_position_ok: bool = False
-    home_position_ok: bool = False
-    armable: bool = False
-    health_s: float = 0.0
     home: tuple[float, float, float] | None = None  # lat, lon, AMSL alt
     connected: bool = False
     adsb: dict[int, AdsbTraffic] = field(default_factory=dict)
@@ -84,16 +78,11 @@ class Vehicle(Protocol):
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None: ...
     async def start_offboard(self, cmd: VelocityCommand) -> None: ...
     async def send_velocity(self, cmd: VelocityCommand) -> None: ...
-    async def stop_offboard(self) -> None: ...
     async def hold(self) -> None: ...
     async def land(self) -> None: ...
     def release_stream(self) -> None: ...  # end the setpoint stream, no mode change
     def stop_stream_now(self) -> None: ...  # thread-safe, for the watchdog
     async def close(self) -> None: ...
-
-
-# ArduCopter modes as MAVSDK names them (see the MAVSDK note): GUIDED shows as OFFBOARD.
-OFFBOARD_MODES = frozenset({"OFFBOARD"})
 
 
 class MavsdkVehicle:
@@ -113,8 +102,6 @@ class MavsdkVehicle:
         self._offboard = None
         self._transponder = None
         self._tasks: list[asyncio.Task] = []
-        self._link_changed = asyncio.Event()
-        self._offboard_active = False
         # Native setpoint calls (executor threads) and the plugin's destruction (the loop,
         # or the watchdog thread) never overlap: a destroyed plugin is never called.
         self._stream_lock = threading.Lock()
@@ -155,7 +142,6 @@ class MavsdkVehicle:
 
         def on_velocity(v) -> None:
             tel.vel_ned_m_s = (v.north_m_s, v.east_m_s, v.down_m_s)
-            tel.velocity_s = now()
 
         def on_heading(h) -> None:
             tel.heading_deg = h.heading_deg
@@ -167,21 +153,17 @@ class MavsdkVehicle:
             tel.flight_mode, tel.flight_mode_s = _enum_name(m), now()
 
         def on_gps(g) -> None:
-            tel.gps_fix, tel.satellites, tel.gps_s = int(g.fix_type), int(g.num_satellites), now()
+            tel.gps_fix, tel.satellites = int(g.fix_type), int(g.num_satellites)
 
         def on_raw_gps(g) -> None:
             h = float(g.horizontal_uncertainty_m)
             tel.gps_h_acc_m = h if math.isfinite(h) and h > 0 else math.nan
-            tel.raw_gps_s = now()
 
         def on_in_air(a) -> None:
             tel.in_air, tel.in_air_s = bool(a), now()
 
         def on_health(h) -> None:
             tel.global_position_ok = bool(h.is_global_position_ok)
-            tel.home_position_ok = bool(h.is_home_position_ok)
-            tel.armable = bool(h.is_armable)
-            tel.health_s = now()
 
         def on_home(h) -> None:
             tel.home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
@@ -196,7 +178,6 @@ class MavsdkVehicle:
 
         def on_connected(c) -> None:
             tel.connected = bool(c)
-            self._link_changed.set()
 
         feeds = [
             (t.subscribe_position, on_position), (t.subscribe_velocity_ned, on_velocity),
@@ -224,11 +205,6 @@ class MavsdkVehicle:
         with contextlib.suppress(Exception):
             home = await asyncio.wait_for(t.home(), 3.0)  # subscribe_home only fires on change
             self.telemetry.home = (home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
-
-    async def wait_link_change(self, timeout_s: float) -> None:
-        with contextlib.suppress(asyncio.TimeoutError):
-            await asyncio.wait_for(self._link_changed.wait(), timeout_s)
-        self._link_changed.clear()
 
     # --- commands -----------------------------------------------------------------
     async def arm(self, timeout_s: float) -> None:
@@ -267,7 +243,6 @@ class MavsdkVehicle:
     async def start_offboard(self, cmd: VelocityCommand) -> None:
         await self.send_velocity(cmd)  # a setpoint before start(), as MAVSDK requires
         await self._offboard.start()
-        self._offboard_active = True
 
     async def send_velocity(self, cmd: VelocityCommand) -> None:
         from mavsdk.plugins.offboard import VelocityNedYaw
@@ -284,11 +259,6 @@ class MavsdkVehicle:
 
         await asyncio.get_running_loop().run_in_executor(None, call)
 
-    async def stop_offboard(self) -> None:
-        """Stop MAVSDK's setpoint stream (on ArduCopter this also switches to BRAKE)."""
-        self._offboard_active = False
-        await self._offboard.stop()
-
     def release_stream(self) -> None:
         """End MAVSDK's setpoint stream *without* a mode change (the pilot has the vehicle).
 
@@ -304,7 +274,6 @@ class MavsdkVehicle:
         with self._stream_lock:
             old, self._offboard = self._offboard, OffboardAsync(self._system)
             old._plugin.destroy()
-        self._offboard_active = False
 
     def stop_stream_now(self) -> None:
         """For the watchdog thread, while the event loop is stuck: end the stream, then hold."""

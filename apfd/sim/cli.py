@@ -52,11 +52,7 @@ def _engine_run(engine: str, scen: Scenario, seed: int, progress: Progress,
             from apfd.sim import stack  # lazily: it needs subprocesses, sockets, real time
         except ImportError as exc:
             raise SystemExit(f"apfd-sim: the stack engine is not available: {exc}") from None
-        entry = getattr(stack, "run_scenario", None)
-        if entry is None:
-            raise SystemExit("apfd-sim: apfd.sim.stack has no run_scenario(scenario, seed, *, progress) yet "
-                             "(see the contract in apfd/sim/tracks.py)")
-        return entry(scen, seed, progress=progress)
+        return stack.run_scenario(scen, seed, progress=progress)
     raise SystemExit(f"apfd-sim: unknown engine {engine!r}")
 
 

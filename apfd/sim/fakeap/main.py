@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import select
 import signal
@@ -13,10 +12,11 @@ import sys
 import time
 from typing import Any, Sequence, TextIO
 
+from apfd.shell import logsetup
 from apfd.sim.fakeap.autopilot import FakeApConfig, FakeAutopilot
 from apfd.sim.model import Mode
 
-log = logging.getLogger("apfd.fakeap")
+log = logsetup.get("apfd.fakeap")
 
 SITL_HOME = (-35.363261, 149.165230, 584.0, 353.0)
 SITL_BASE_PORT = 14550
@@ -88,7 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", default=None, help="write the true state here at 10 Hz (JSONL)")
     p.add_argument("--control", type=int, default=None,
                    help="control/truth UDP port on 127.0.0.1 (0 = any free port)")
-    p.add_argument("--log-level", default="WARNING", help="stderr log level (WARNING)")
+    p.add_argument("--log-level", type=str.lower, choices=sorted(logsetup.LEVELS), default="warning",
+                   help="stderr log level (warning)")
     return p  # fmt: skip
 
 
@@ -268,13 +269,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``apfd-fakeap`` / ``python -m apfd.sim.fakeap``."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
-                        format="fakeap %(levelname)s %(message)s")  # fmt: skip
     try:
         cfg, out = config_from_args(args)
         proc = FakeApProcess(cfg, out, args.bind, args.control, args.truth)
     except (ValueError, OSError) as exc:
         parser.exit(2, f"apfd-fakeap: error: {exc}\n")
+    logsetup.configure("auto", args.log_level, sysid=cfg.sysid)  # the daemon's way: JSON lines on stderr
 
     def on_signal(signum: int, frame: Any) -> None:
         proc.stop = True
@@ -282,7 +282,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     print(json.dumps(proc.ready_line()), flush=True)
-    log.info("sysid %d sending to %s:%d", cfg.sysid, *out)
+    log.info("started", out=f"{out[0]}:{out[1]}")
     try:
         return proc.run()
     finally:

@@ -8,17 +8,17 @@ whose state it reads and changes. The behaviour on the wire is described in
 
 from __future__ import annotations
 
-import logging
 import math
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from apfd.shell import logsetup
 from apfd.sim import model
 from apfd.sim.model import Mode
 
 M = mavlink2
-log = logging.getLogger("apfd.fakeap")
+log = logsetup.get("apfd.fakeap")
 
 # --- MAVLink: every id, enum and flag comes from pymavlink's dialect (M.*); these are the
 # combinations of them the fake uses.
@@ -175,8 +175,8 @@ class ProtocolMixin:
         else:
             self.counters["commands_unsupported"] += 1
             result = M.MAV_RESULT_UNSUPPORTED
-        log.debug("command %d (%g, %g, %g) from %d/%d -> result %d", cmd, p1, p2, p7,
-                  msg.get_srcSystem(), msg.get_srcComponent(), result)  # fmt: skip
+        log.debug("command", command=cmd, param1=p1, param2=p2, param7=p7, src_system=msg.get_srcSystem(),
+                  src_component=msg.get_srcComponent(), result=result)
         return [self._ack(msg, cmd, result), *texts, *after]
 
     def _arm_disarm(self, p1: float, p2: float, now_s: float, texts: list[bytes]) -> int:
