@@ -176,6 +176,17 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class GcsConfig:
+    """What apfd tells the ground station through the autopilot (docs/operator.md)."""
+
+    statustext: bool = opt(True, doc="STATUSTEXT on state changes, manoeuvres, failsafes, stop")
+    statustext_per_s: float = opt(2.0, lambda v: 0.1 <= v <= 10, "a number 0.1..10 (messages per second)")
+    adsb_out: bool = opt(True, doc="beacon neighbours as ADSB_VEHICLE: the swarm on the ground station's map")
+    adsb_per_vehicle_hz: float = opt(1.0, lambda v: 0.1 <= v <= 5, "a number 0.1..5 (Hz per neighbour)")
+    adsb_total_hz: float = opt(5.0, lambda v: 0.1 <= v <= 20, "a number 0.1..20 (messages per second)")
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
@@ -183,6 +194,7 @@ class Config:
     beacon: BeaconConfig = field(default_factory=BeaconConfig)
     log: LogConfig = field(default_factory=LogConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    gcs: GcsConfig = field(default_factory=GcsConfig)
     source: str = field(default="<defaults>", compare=False)
 
 

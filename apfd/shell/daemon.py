@@ -35,6 +35,7 @@ from apfd.core import beacon as beacon_codec
 from apfd.shell import flightlog
 from apfd.core import tick
 from apfd.shell import keys, logsetup, sdnotify
+from apfd.core.adsb import ADSB_ID_BASE
 from apfd.core.apf import ControllerMemory, Target
 from apfd.core.beacon import Beacon, Status
 from apfd.config import Config
@@ -45,6 +46,7 @@ from apfd.core.state import NeighborState, OwnState, VelocityCommand
 from apfd.core.supervisor import ACTIONS, COMMANDING, Event, State, next_state
 from apfd.core.liveness import WatchdogGate
 from apfd.core.receive import BeaconReceiver
+from apfd.shell.gcs import GcsReporter
 from apfd.shell.transport import BeaconTransport, log_drop
 from apfd.shell.vehicle import MavsdkVehicle, Vehicle, VehicleError
 from apfd.shell.watchdog import LoopWatchdog
@@ -53,7 +55,6 @@ log = logsetup.get("apfd.daemon")
 
 EXIT_OK, EXIT_FAILED, EXIT_REFUSED = 0, 1, 2
 ZERO = VelocityCommand(0.0, 0.0, 0.0)
-ADSB_ID_BASE = 1_000_000  # ADS-B traffic ids live above every beacon sender id
 ADSB_TIMEOUT_S = 10.0
 # Modes the vehicle should show in each state (MAVSDK's names for ArduCopter's modes:
 # GUIDED -> OFFBOARD, BRAKE/LOITER -> HOLD). Any other mode is the pilot's (or the
@@ -111,6 +112,7 @@ class Daemon:
         self.notifier = sdnotify.Notifier.from_env()
         self.gate = WatchdogGate.for_loop(cfg.apf.rate_hz, self.notifier.watchdog_interval_s())
         self.watchdog = LoopWatchdog(self.vehicle, cfg.safety.watchdog_s)
+        self.gcs = GcsReporter(self.vehicle, cfg.gcs)  # STATUSTEXT, ADSB_VEHICLE to the ground station
         self.origin: GeoOrigin | None = None
         self.plan: Mission | None = None
         self.progress = Progress()
@@ -198,6 +200,7 @@ class Daemon:
                 group.create_task(self._control(), name="control")
                 group.create_task(self._beacon_send(), name="beacon_send")
                 group.create_task(self._until_stopped(), name="stopper")
+                group.create_task(self.gcs.run(), name="gcs")
         except* _Stop:
             pass
         except* Exception as errors:
@@ -238,6 +241,7 @@ class Daemon:
         self.watchdog.stop()
         if self.transport is not None:
             self.transport.close()
+        await self.gcs.close(self.exit_code)
         with contextlib.suppress(Exception):
             await asyncio.wait_for(self.vehicle.close(), 10.0)
         if self.flight_log is not None:
@@ -260,6 +264,7 @@ class Daemon:
         self._stale_ticks = 0
         log.info("state", state=target.value, previous=previous.value, trigger=event.value)
         self.notifier.status(target.value)
+        self.gcs.state_change(target.value, event.value)
         if self.flight_log is not None:
             self.flight_log.write("state", {"t_s": self.state_since_s, "state": target.value,
                                             "previous": previous.value, "event": event.value,
@@ -309,6 +314,7 @@ class Daemon:
         except Exception as exc:
             log.error("action_failed", action=action, state=state.value, error=str(exc))
             if self.state is state:
+                self.gcs.failsafe_reason = f"{action} failed"
                 self.event(Event.FAULT)
 
     async def _hold(self, state: State) -> None:
@@ -351,6 +357,7 @@ class Daemon:
             self._stop.set()
             return
         await self._request_streams("connect")
+        self.gcs.connected(cfg.safety.mode)
         self.transport = BeaconTransport(cfg.beacon.address, cfg.beacon.port, cfg.beacon.interface,
                                          send_port=cfg.beacon.send_port)
         await self.transport.start(self._on_datagram)
@@ -585,6 +592,8 @@ class Daemon:
         neighbors = self._neighbors(now_s) if self.cfg.apf.avoid else ()
         inp = tick.TickInput(now_s, self._own(), neighbors, self.progress, self.memory)
         out = tick.step(inp, self.plan, self.params, self.cfg.vehicle.id)
+        self.gcs.tick(now_s, inp.own, neighbors, out.diagnostics,
+                      self.table.snapshot(now_s) if self.cfg.gcs.adsb_out else ())
         commanding = self.state in COMMANDING and self._commanding_since is not None
         sent = False
         if commanding and not (self.shadow or self.passive):
@@ -627,6 +636,7 @@ class Daemon:
             self.flight_log.write("watchdog", {"t_s": now_s, "wall_time_s": time.time(),
                                                "silence_s": self.watchdog.last_silence_s})
             if self._commanding_since is not None:
+                self.gcs.failsafe_reason = f"loop stall, watchdog {self.watchdog.last_silence_s:.1f}s"
                 self.event(Event.FAULT)
             return
         if lateness > LATE_TICK_S:
@@ -742,6 +752,8 @@ class Daemon:
                         "udp_sent": self.transport.sent, "udp_send_failures": self.transport.send_failures})
         out["ticks"] = self.ticks
         out["watchdog_fired"] = self.watchdog.fired_total
+        out.update(self.gcs.counters)
+        out["adsb_own_dropped"] = getattr(self.vehicle.telemetry, "adsb_own_dropped", 0)
         return out
 
 

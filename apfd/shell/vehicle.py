@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import math
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from apfd.shell import logsetup
+from apfd.core.adsb import is_apfd_icao
 from apfd.core.state import VelocityCommand
+from apfd.shell import logsetup
 
 log = logsetup.get("apfd.vehicle")
 
@@ -63,6 +65,7 @@ class Telemetry:
     home: tuple[float, float, float] | None = None  # lat, lon, AMSL alt
     connected: bool = False
     adsb: dict[int, AdsbTraffic] = field(default_factory=dict)
+    adsb_own_dropped: int = 0  # ADSB_VEHICLE in apfd's own ICAO block: our swarm, forwarded back
     status_text: str = ""
 
     def position_age_s(self, now_s: float) -> float:
@@ -82,6 +85,8 @@ class Vehicle(Protocol):
     async def land(self) -> None: ...
     def release_stream(self) -> None: ...  # end the setpoint stream, no mode change
     def stop_stream_now(self) -> None: ...  # thread-safe, for the watchdog
+    async def send_status_text(self, severity: int, text: str) -> None: ...  # to the GCS, via the autopilot
+    async def send_mavlink(self, message: str, fields: dict) -> None: ...  # e.g. ADSB_VEHICLE
     async def close(self) -> None: ...
 
 
@@ -101,6 +106,8 @@ class MavsdkVehicle:
         self._action = None
         self._offboard = None
         self._transponder = None
+        self._server_utility = None
+        self._mavlink_direct = None
         self._tasks: list[asyncio.Task] = []
         # Native setpoint calls (executor threads) and the plugin's destruction (the loop,
         # or the watchdog thread) never overlap: a destroyed plugin is never called.
@@ -110,7 +117,9 @@ class MavsdkVehicle:
     async def connect(self, url: str, timeout_s: float) -> None:
         from mavsdk.asyncio import Configuration, Mavsdk
         from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
         from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.server_utility import ServerUtilityAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
         from mavsdk.asyncio.plugins.transponder import TransponderAsync
 
@@ -127,6 +136,8 @@ class MavsdkVehicle:
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
         self._transponder = TransponderAsync(system)
+        self._server_utility = ServerUtilityAsync(system)  # STATUSTEXT
+        self._mavlink_direct = MavlinkDirectAsync(system)  # any other message (ADSB_VEHICLE)
         self.telemetry.connected = await system.is_connected()
         self._start_subscriptions()
 
@@ -172,6 +183,9 @@ class MavsdkVehicle:
             tel.status_text = str(s.text)
 
         def on_adsb(a) -> None:
+            if is_apfd_icao(int(a.icao_address)):  # our own neighbours, routed back by the autopilot
+                tel.adsb_own_dropped += 1
+                return
             tel.adsb[int(a.icao_address)] = AdsbTraffic(
                 int(a.icao_address), a.latitude_deg, a.longitude_deg, a.absolute_altitude_m,
                 a.heading_deg, a.horizontal_velocity_m_s, a.vertical_velocity_m_s, now())
@@ -286,6 +300,18 @@ class MavsdkVehicle:
 
     async def land(self) -> None:
         await self._action.land()
+
+    async def send_status_text(self, severity: int, text: str) -> None:
+        from mavsdk.asyncio.plugins.server_utility import StatusTextType
+
+        # StatusTextType counts up from DEBUG = 0; MAV_SEVERITY counts down from EMERGENCY = 0.
+        await self._server_utility.send_status_text(StatusTextType(7 - severity), text)
+
+    async def send_mavlink(self, message: str, fields: dict) -> None:
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
+
+        # MAVSDK sends it as itself (vehicle.mavlink_system_id, component 190), whatever ids we give.
+        await self._mavlink_direct.send_message(MavlinkMessage(message, 0, 0, 0, 0, json.dumps(fields)))
 
     async def close(self) -> None:
         for task in self._tasks:

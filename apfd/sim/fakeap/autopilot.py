@@ -44,6 +44,7 @@ class FakeApConfig:
     initial_mode: int = Mode.STABILIZE
     reboot_silence_s: float = 2.0
     ekf_failsafe_s: float = 0.0  # 0: no EKF failsafe on GPS loss
+    echo_adsb: bool = False  # the companion's ADSB_VEHICLE comes back to it (see fakeap.gcs)
     params: model.VehicleParams = field(default_factory=lambda: model.DEFAULT_PARAMS)
 
 
@@ -65,6 +66,7 @@ class FakeAutopilot(ProtocolMixin, TelemetryMixin, FaultsMixin, ControlMixin):
         )
         self.gps_err = model.gps_error(config.gps_error_m, config.seed)
         self.adsb: dict[int, AdsbTrack] = {}
+        self.routed: list[bytes] = []  # the companion's untargeted messages, for the GCS link (fakeap.gcs)
         self.counters: dict[str, int] = {
             "rx_packets": 0,
             "rx_messages": 0,

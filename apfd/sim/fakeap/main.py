@@ -14,6 +14,7 @@ from typing import Any, Sequence, TextIO
 
 from apfd.shell import logsetup
 from apfd.sim.fakeap.autopilot import FakeApConfig, FakeAutopilot
+from apfd.sim.fakeap.gcs import GcsLink
 from apfd.sim.model import Mode
 
 log = logsetup.get("apfd.fakeap")
@@ -88,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", default=None, help="write the true state here at 10 Hz (JSONL)")
     p.add_argument("--control", type=int, default=None,
                    help="control/truth UDP port on 127.0.0.1 (0 = any free port)")
+    p.add_argument("--gcs-port", type=int, default=None,
+                   help="a ground-station link on 127.0.0.1:PORT, routed as ArduPilot does (0: any free port)")
+    p.add_argument("--echo-adsb", action="store_true",
+                   help="send the companion's own ADSB_VEHICLE back to it (as SRx_ADSB > 0 might)")
     p.add_argument("--log-level", type=str.lower, choices=sorted(logsetup.LEVELS), default="warning",
                    help="stderr log level (warning)")
     return p  # fmt: skip
@@ -129,6 +134,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[FakeApConfig, tuple[str,
         rate_hz=args.rate_hz,
         initial_mode=args.initial_mode,
         ekf_failsafe_s=args.ekf_failsafe_s,
+        echo_adsb=args.echo_adsb,
     )
     return cfg, out
 
@@ -144,6 +150,7 @@ class FakeApProcess:
         bind: tuple[str, int],
         control_port: int | None,
         truth_path: str | None,
+        gcs_port: int | None = None,
     ) -> None:
         self.cfg = cfg
         self.out = out
@@ -158,6 +165,7 @@ class FakeApProcess:
             self.ctl.bind(("127.0.0.1", control_port))
             self.ctl.setblocking(False)
         self.truth: TextIO | None = open(truth_path, "w", buffering=1) if truth_path else None
+        self.gcs = GcsLink(gcs_port) if gcs_port is not None else None
         # Peers we send to: the --out address always, plus whoever talks to us (last seen).
         self.peers: dict[tuple[str, int], float] = {}
         self.send_errors = 0
@@ -171,10 +179,15 @@ class FakeApProcess:
             "mavlink": [host, port],
             "out": list(self.out),
             "control_port": self.ctl.getsockname()[1] if self.ctl else None,
+            "gcs_port": self.gcs.port if self.gcs else None,
             "pid": os.getpid(),
         }
 
     def send(self, packets: list[bytes], now: float) -> None:
+        if self.gcs is not None:
+            self.gcs.send(packets)  # the autopilot's own traffic goes to every link
+            self.gcs.send(self.ap.routed, routed=True)
+        self.ap.routed.clear()
         if not packets:
             return
         for addr, seen in list(self.peers.items()):
@@ -233,7 +246,8 @@ class FakeApProcess:
         truth_period = 1.0 / TRUTH_HZ
         next_tick = time.monotonic()
         next_truth = next_tick
-        socks: list[socket.socket] = [self.sock] + ([self.ctl] if self.ctl else [])
+        socks: list[socket.socket] = [self.sock] + ([self.ctl] if self.ctl else []) + \
+            ([self.gcs.sock] if self.gcs else [])
         while not self.stop:
             timeout = max(0.0, next_tick - time.monotonic())
             try:
@@ -245,6 +259,8 @@ class FakeApProcess:
                 self._drain_mavlink(now)
             if self.ctl is not None and self.ctl in readable:
                 self._drain_control(now)
+            if self.gcs is not None and self.gcs.sock in readable:
+                self.gcs.drain()
             if now >= next_tick:
                 self.send(self.ap.tick(now), now)
                 next_tick += period
@@ -263,6 +279,8 @@ class FakeApProcess:
             self.ctl.close()
         if self.truth is not None:
             self.truth.close()
+        if self.gcs is not None:
+            self.gcs.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -271,7 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         cfg, out = config_from_args(args)
-        proc = FakeApProcess(cfg, out, args.bind, args.control, args.truth)
+        proc = FakeApProcess(cfg, out, args.bind, args.control, args.truth, args.gcs_port)
     except (ValueError, OSError) as exc:
         parser.exit(2, f"apfd-fakeap: error: {exc}\n")
     logsetup.configure("auto", args.log_level, sysid=cfg.sysid)  # the daemon's way: JSON lines on stderr

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from apfd.shell import logsetup
 from apfd.sim import model
+from apfd.sim.fakeap import gcs
 from apfd.sim.model import Mode
 
 M = mavlink2
@@ -83,6 +84,7 @@ class ProtocolMixin:
                 continue
             self.counters["rx_messages"] += 1
             try:
+                gcs.on_companion_message(self, msg)  # ArduPilot's routing to the GCS link
                 out.extend(self._handle(msg, now_s))
             except Exception:  # a malformed field must never kill the autopilot
                 self.counters["rx_bad"] += 1
