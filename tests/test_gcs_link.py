@@ -11,6 +11,7 @@ import signal
 import threading
 import time
 
+import pytest
 from daemon_harness import HOME, running_daemon, ticks
 
 from apfd.core import adsb
@@ -98,6 +99,7 @@ class Intruder:
         self._thread.join(5)
 
 
+@pytest.mark.slow
 def test_the_ground_station_sees_states_manoeuvres_failsafe_traffic_and_stop(tmp_path):
     overrides = {"mission": {"waypoints": [{"north": 300, "east": 0}]}}
     with running_daemon(tmp_path, overrides, ap_args=["--gcs-port", "0", "--echo-adsb"],
@@ -152,6 +154,7 @@ def test_the_ground_station_sees_states_manoeuvres_failsafe_traffic_and_stop(tmp
     assert stop["counters"]["statustext_sent"] >= len(texts) - 1
 
 
+@pytest.mark.slow
 def test_fake_routes_like_ardupilot(tmp_path):
     """As measured on ArduCopter SITL (notes/ardupilot-routing.md): the companion's untargeted
     messages reach the GCS link unchanged, with the companion's ids, once the GCS has spoken;

@@ -27,6 +27,7 @@ from apfd.core.geo import GeoOrigin
 from apfd.monitor.picture import picture
 from apfd.monitor.swarm import Recorder, SwarmMonitor
 from apfd.replay import tlog
+from apfd.sim import children
 from apfd.sim.stack import free_udp_port
 
 REPO = Path(__file__).resolve().parent.parent
@@ -120,7 +121,7 @@ def test_bad_input_exits_2_with_one_line(args, says):
 @contextmanager
 def running_monitor(*args: str):
     """The monitor as a subprocess (web on a free port); yields (process, base url)."""
-    proc = subprocess.Popen(_monitor_cmd("--web", "127.0.0.1:0", "--plain", *args), stdout=subprocess.DEVNULL,
+    proc = children.popen(_monitor_cmd("--web", "127.0.0.1:0", "--plain", *args), stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, cwd=REPO, start_new_session=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:

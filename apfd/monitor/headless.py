@@ -15,6 +15,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from apfd.sim import children
+
 CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -64,7 +66,7 @@ def _run(chromium: str, args: list[str], timeout_s: float) -> subprocess.Complet
     with tempfile.TemporaryDirectory(prefix="apfd-chromium-") as profile:
         cmd = [chromium, *FLAGS, f"--user-data-dir={profile}", *args]
         # A new session: on a timeout the whole browser (its helpers too) is killed.
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+        proc = children.popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
         try:
             out, err = proc.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
