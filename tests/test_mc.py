@@ -172,6 +172,15 @@ def test_nominal_miss_distance_is_what_off_flies(default_model):
     assert checked == 4
 
 
+def test_off_is_the_paper_attraction_alone_whatever_the_preset(default_model):
+    """off must not move when a preset is tuned: every vehicle avoid: false, paper's parameters."""
+    scen = sampling.encounter(default_model, 1, 0).scenario
+    off = runner.flown(scen, "off")
+    assert off.preset == "paper" and not any(v.avoid for v in off.vehicles)
+    assert runner.flown(runner.flown(scen, "safe"), "off") == off
+    assert runner.flown(scen, "safe").preset == "safe" and runner.flown(scen, "safe").vehicles == scen.vehicles
+
+
 # --------------------------------------------------------------------------------------
 # Confidence bounds: published values
 

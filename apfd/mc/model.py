@@ -172,6 +172,8 @@ def from_dict(raw: Any, where: str = "<model>") -> EncounterModel:
         bad.append(f"{where}: vehicle_count = {vc!r}: expected a mapping {{number of vehicles: weight}}")
     else:
         for n, w in vc.items():
+            if isinstance(n, str) and n.strip().isdigit():
+                n = int(n)  # a results directory's run.json holds the model as JSON: keys are strings
             if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 16:
                 bad.append(f"{where}: vehicle_count.{n} : expected a number of vehicles 2..16 as the key")
             elif not _is_num(w) or w < 0:

@@ -1,9 +1,14 @@
 """Fly one encounter with every preset, paired, and measure it from truth: one row per preset.
 
-``off`` is no avoidance at all: every vehicle flies its route ignoring the others
-(``Scenario.reference()``, the apfd-sim reference run). It is flown first for every encounter
-because it is also the reference that excess times and deadlocks are measured against; the
-other presets fly the same scenario and the same engine seed (paired encounters).
+``off`` is no avoidance at all: every vehicle flies its route ignoring the others, on eq. 1's
+attraction alone with the paper's parameters (``Scenario.reference()`` of the scenario with
+preset ``paper``: nothing of any preset's own features, so ``off`` does not change when a
+preset is tuned). It is flown first for every encounter because it is also the one reference
+that every preset's excess times and deadlocks are measured against (so the difference of
+two presets' excess times is the difference of their flight times); the other presets fly
+the same scenario and the same engine seed (paired encounters). apfd-sim measures a run
+against that preset's own reference instead: the tracks and separations are the same, its
+excess times may differ by a fraction of a second (``safe``'s rate limit).
 
 A row holds the encounter's factors and what was measured. Rows are plain JSON values
 (floats rounded to the millimetre / millisecond), so that a results file is the same bytes
@@ -35,7 +40,7 @@ def _r(x: float | None, nd: int = 3) -> float | None:
 def flown(scen: Scenario, preset: str) -> Scenario:
     """The scenario as flown with ``preset`` (``off``: avoidance off for everyone)."""
     if preset == OFF:
-        return scen.reference()
+        return dataclasses.replace(scen, apf={**scen.apf, "preset": "paper"}).reference()
     return dataclasses.replace(scen, apf={**scen.apf, "preset": preset})
 
 

@@ -150,7 +150,7 @@ def summarise(path: Path, presets: Sequence[str], *, reference: str = "off") -> 
     """The ``--json`` summary over the encounters that have a row for every preset."""
     complete = complete_encounters(path, presets)
     n_total = sum(complete)
-    acc = {p: {"n": 0, "los": 0, "dl": 0, "timeouts": 0, "coop": [0, 0], "noncoop": [0, 0], "slow": [0, 0],
+    acc = {p: {"n": 0, "los": 0, "dl": 0, "timeouts": 0, "coop": [0, 0, 0], "noncoop": [0, 0, 0], "slow": [0, 0, 0],
                "min_sep": math.inf, "excess": array("d"), "los_flags": bytearray(len(complete))} for p in presets}
     for r in read_rows(path):
         i, p = r["i"], r["preset"]
@@ -163,13 +163,14 @@ def summarise(path: Path, presets: Sequence[str], *, reference: str = "off") -> 
         a["dl"] += bool(r["deadlock"])
         a["timeouts"] += bool(r["timed_out"])
         a["los_flags"][i] = los
-        group = a["coop"] if r["cooperative"] else a["noncoop"]
-        group[0] += 1
-        group[1] += los
+        groups = [a["coop"] if r["cooperative"] else a["noncoop"]]
         ratio = r.get("noncooperative_speed_ratio")
         if not r["cooperative"] and ratio is not None and ratio <= SLOW_INTRUDER_RATIO:
-            a["slow"][0] += 1
-            a["slow"][1] += los
+            groups.append(a["slow"])
+        for g in groups:
+            g[0] += 1
+            g[1] += los
+            g[2] += bool(r["deadlock"])
         if r["min_sep_m"] is not None:
             a["min_sep"] = min(a["min_sep"], r["min_sep_m"])
         a["excess"].extend(x for x in r["excess_s"] if x is not None)
@@ -185,9 +186,9 @@ def summarise(path: Path, presets: Sequence[str], *, reference: str = "off") -> 
             "deadlock_rate_lower95": dl_lo if n else None, "deadlock_rate_upper95": dl_hi if n else None,
             "timed_out": a["timeouts"],
             "min_separation_m": a["min_sep"] if math.isfinite(a["min_sep"]) else None,
-            "cooperative": _rate(a["coop"][1], a["coop"][0]),
-            "noncooperative": _rate(a["noncoop"][1], a["noncoop"][0]),
-            "noncooperative_slow": {**_rate(a["slow"][1], a["slow"][0]),
+            "cooperative": {**_rate(a["coop"][1], a["coop"][0]), "deadlocks": a["coop"][2]},
+            "noncooperative": {**_rate(a["noncoop"][1], a["noncoop"][0]), "deadlocks": a["noncoop"][2]},
+            "noncooperative_slow": {**_rate(a["slow"][1], a["slow"][0]), "deadlocks": a["slow"][2],
                                     "intruder_speed_ratio_at_most": SLOW_INTRUDER_RATIO},
             "excess_time_s": {"vehicles": len(ex), "median": _pct(ex, 50), "p90": _pct(ex, 90),
                               "p99": _pct(ex, 99), "max": max(ex) if len(ex) else None},

@@ -1,0 +1,406 @@
+"""docs/safety-case.md from a results directory: tables, plots, the worst encounters as files.
+
+Everything here is computed from ``results.jsonl`` (streamed: a few numbers per encounter
+stay in memory), ``run.json`` and ``runs.jsonl``; :mod:`apfd.mc.stats` gives the bounds.
+Only encounters with a row for every preset count (paired). The worst encounters of one
+preset are regenerated from (model, seed, index) and written as scenario files that
+``apfd-sim FILE --seed S`` flies exactly as the Monte Carlo did.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import math
+from array import array
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import yaml
+
+from apfd.mc import stats
+from apfd.mc.model import EncounterModel
+from apfd.mc.sampling import encounter
+from apfd.mc.store import read_rows
+
+__all__ = ["FACTORS", "Collected", "collect", "plots", "write_worst", "markdown", "targets"]
+
+# factor -> (row key, bin edges, axis label); the last edge is inclusive
+FACTORS: dict[str, tuple[str, list[float], str]] = {
+    "miss-distance": ("miss_distance_m", [0, 5, 10, 15, 20, 25, 30, 35, 40], "horizontal miss distance at the unmitigated CPA (m)"),
+    "crossing-angle": ("crossing_angle_deg", list(range(0, 181, 15)), "crossing angle (deg; 0 = same course, 180 = head-on)"),
+    "speed-ratio": ("speed_ratio", [0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0], "fastest intruder's v_max / own v_max"),
+    "noncooperative-share": ("noncooperative_share", [0.0, 0.001, 0.34, 0.51, 1.0], "share of intruders not avoiding (non-cooperative or hovering)"),
+    "beacon-loss": ("beacon_loss", [0.0, 0.001, 0.1, 0.2, 0.3, 0.4, 0.5], "beacon loss probability"),
+    "gps-error": ("gps_error_m", [0.0, 0.001, 1, 2, 3, 4, 5], "GPS error radius (m)"),
+    "vehicles": ("n_vehicles", [2, 3, 4, 5, 6, 8, 9], "vehicles in the encounter"),
+    "noncooperative-speed-ratio": ("noncooperative_speed_ratio", [0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0],
+                                   "non-cooperative intruder's v_max / slowest avoiding v_max (non-cooperative encounters)"),
+}
+
+
+def _bin(edges: Sequence[float], x: float | None) -> int | None:
+    if x is None or x < edges[0] or x > edges[-1]:
+        return None
+    for k in range(len(edges) - 1):
+        if x < edges[k + 1]:
+            return k
+    return len(edges) - 2
+
+
+@dataclass
+class Collected:
+    presets: list[str]
+    encounters: int
+    bins: dict[str, dict[str, list[list[int]]]]  # factor -> preset -> [[n, los] per bin]
+    excess: dict[str, np.ndarray]  # preset -> per-vehicle excess times
+    worst: list[dict]  # rows of the worst preset, closest first
+    deadlocked: list[dict]  # rows of the worst preset that deadlocked, largest excess first
+    min_sep_off: dict[int, float] = field(default_factory=dict)  # for the worst ones: the unmitigated min sep
+
+
+def collect(path: Path, presets: Sequence[str], worst_preset: str, n_worst: int = 20,
+            n_deadlocked: int = 5) -> Collected:
+    complete = stats.complete_encounters(path, presets)
+    bins = {f: {p: [[0, 0] for _ in range(len(edges) - 1)] for p in presets} for f, (_, edges, _) in FACTORS.items()}
+    excess = {p: array("d") for p in presets}
+    closest: list[tuple[float, int, dict]] = []  # max-heap by -min_sep of the n_worst closest
+    stuck: list[tuple[float, int, dict]] = []
+    for r in read_rows(path):
+        i, p = r["i"], r["preset"]
+        if p not in excess or i >= len(complete) or not complete[i]:
+            continue
+        for f, (key, edges, _) in FACTORS.items():
+            k = _bin(edges, r.get(key))
+            if k is not None:
+                cell = bins[f][p][k]
+                cell[0] += 1
+                cell[1] += bool(r["los"])
+        excess[p].extend(x for x in r["excess_s"] if x is not None)
+        if p == worst_preset:
+            slim = {k: v for k, v in r.items() if k != "ref_times_s"}
+            sep = r["min_sep_m"] if r["min_sep_m"] is not None else math.inf
+            heapq.heappush(closest, (-sep, -i, slim))
+            if len(closest) > n_worst:
+                heapq.heappop(closest)
+            if r["deadlock"]:
+                worst_ex = max(r["excess_s"], default=0.0) or 0.0
+                heapq.heappush(stuck, (worst_ex, -i, slim))
+                if len(stuck) > n_deadlocked:
+                    heapq.heappop(stuck)
+    worst = [r for _, _, r in sorted(closest, key=lambda t: (-t[0], -t[1]))]
+    deadlocked = [r for _, _, r in sorted(stuck, key=lambda t: (-t[0], -t[1]))]
+    out = Collected(list(presets), sum(complete), bins,
+                    {p: np.frombuffer(a, dtype=np.float64).copy() for p, a in excess.items()}, worst, deadlocked)
+    wanted = {r["i"] for r in worst + deadlocked}
+    if "off" in presets and wanted:
+        for r in read_rows(path):
+            if r["preset"] == "off" and r["i"] in wanted:
+                out.min_sep_off[r["i"]] = r["min_sep_m"]
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Plots
+
+_COLOURS = {"off": "#888888", "paper": "#1f77b4", "safe": "#d62728"}
+
+
+def plots(c: Collected, img_dir: Path, prefix: str = "mc") -> dict[str, Path]:
+    """One PNG per factor (LoS rate per bin with 95 % Clopper-Pearson bars), and the excess
+    time distribution. Returns {name: path}."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    img_dir.mkdir(parents=True, exist_ok=True)
+    out: dict[str, Path] = {}
+    for f, (key, edges, label) in FACTORS.items():
+        fig, ax = plt.subplots(figsize=(7.0, 3.6))
+        width = (edges[-1] - edges[0]) / (len(edges) - 1)
+        for k, p in enumerate(c.presets):
+            xs, ys, lo, hi = [], [], [], []
+            for b, (n, los) in enumerate(c.bins[f][p]):
+                if n == 0:
+                    continue
+                a, z = stats.clopper_pearson(los, n)
+                x = 0.5 * (edges[b] + edges[b + 1]) + (k - 1) * 0.08 * width
+                xs.append(x)
+                ys.append(los / n)
+                lo.append(los / n - a)
+                hi.append(z - los / n)
+            if xs:
+                ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o-", ms=4, capsize=3, label=p,
+                            color=_COLOURS.get(p), lw=1.2)
+        ax.set_xlabel(label)
+        ax.set_ylabel("P(loss of separation)")
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = img_dir / f"{prefix}-los-vs-{f}.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        out[f] = path
+    fig, ax = plt.subplots(figsize=(7.0, 3.6))
+    for p in c.presets:
+        ex = np.sort(c.excess[p])
+        if len(ex):
+            ax.plot(ex, np.arange(1, len(ex) + 1) / len(ex), label=f"{p} ({len(ex)} vehicles)", color=_COLOURS.get(p))
+    ax.set_xscale("symlog", linthresh=1.0)
+    ax.set_xlabel("excess time over the same vehicle without avoidance (s)")
+    ax.set_ylabel("share of avoiding vehicles")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = img_dir / f"{prefix}-excess-time.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    out["excess-time"] = path
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# The worst encounters as scenario files
+
+def write_worst(c: Collected, model: EncounterModel, seed: int, preset: str, out_dir: Path) -> list[dict]:
+    """Scenario files of the worst encounters (``NN-eINDEX.yaml``) and ``index.json``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for old in out_dir.glob("*.yaml"):
+        old.unlink()
+    entries = []
+    ranked = [("closest", r) for r in c.worst] + [("deadlock", r) for r in c.deadlocked
+                                                    if r["i"] not in {w["i"] for w in c.worst}]
+    for rank, (why, r) in enumerate(ranked, 1):
+        enc = encounter(model, seed, r["i"])
+        doc = dict(enc.document)
+        doc["apf"] = {"preset": preset}
+        name = f"{rank:02d}-e{r['i']}"
+        path = out_dir / f"{name}.yaml"
+        header = (f"# Encounter {r['i']} of model {model.name}, seed {seed}: {why} with `{preset}` in the Monte Carlo\n"
+                  f"# (generated by tools/safety_case). Re-run exactly: apfd-sim {path.as_posix()} --seed {enc.seed}\n"
+                  f"# Measured: min separation {r['min_sep_m']} m, loss of separation {r['los']}, "
+                  f"deadlock {r['deadlock']}, excess {r['excess_s']} s.\n")
+        path.write_text(header + yaml.safe_dump(doc, sort_keys=False))
+        entries.append({"file": path.name, "encounter": r["i"], "seed": enc.seed, "preset": preset, "why": why,
+                        "min_sep_m": r["min_sep_m"], "los": r["los"], "deadlock": r["deadlock"],
+                        "excess_s": r["excess_s"], "off_min_sep_m": c.min_sep_off.get(r["i"]),
+                        **{k: r.get(k) for k in ("n_vehicles", "cooperative", "crossing_angle_deg", "miss_distance_m",
+                                                 "speed_ratio", "noncooperative_speed_ratio",
+                                                 "neighbouring_destination", "beacon_loss", "gps_error_m")}})
+    (out_dir / "index.json").write_text(json.dumps({"model": model.name, "seed": seed, "preset": preset,
+                                                    "encounters": entries}, indent=1) + "\n")
+    return entries
+
+
+# --------------------------------------------------------------------------------------
+# Targets and markdown
+
+def targets(summary: dict[str, Any], preset: str = "safe", against: str = "paper") -> list[dict[str, Any]]:
+    """Issue 15's targets for ``preset``: (what, wanted, measured, met)."""
+    s = summary["presets"].get(preset)
+    if s is None:
+        return []
+    out = []
+
+    def add(what, wanted, measured, met):
+        out.append({"target": what, "wanted": wanted, "measured": measured, "met": met})
+
+    co = s["cooperative"]
+    add("cooperative encounters: LoS", "0, upper 95 % bound < 1.5e-4",
+        f"{co['los']} of {co['encounters']}, upper bound {_e(co['p_los_upper95'])}",
+        co["los"] == 0 and (co["p_los_upper95"] or 1) < 1.5e-4)
+    add("cooperative encounters: deadlocks", "0", str(co["deadlocks"]), co["deadlocks"] == 0)
+    slow = s["noncooperative_slow"]
+    add(f"non-cooperative, intruder <= {stats.SLOW_INTRUDER_RATIO:g}x own v_max: P(LoS) upper 95 % bound", "< 1 %",
+        f"{slow['los']} of {slow['encounters']}, upper bound {_p(slow['p_los_upper95'])}",
+        (slow["p_los_upper95"] or 1) < 0.01 if slow["encounters"] else None)
+    rr = summary["risk_ratio"].get(preset)
+    if rr and rr["value"] is not None:
+        add("risk ratio against off, overall", "< 0.02",
+            f"{rr['value']:.4f} [{rr['lower95']:.4f}, {rr['upper95']:.4f}]", rr["value"] < 0.02)
+    ref = summary["presets"].get(against)
+    if ref:
+        a, b = s["excess_time_s"], ref["excess_time_s"]
+        if a["median"] is not None and b["median"] is not None:
+            add(f"excess time median vs {against}", f"<= {against}'s", f"{a['median']:.1f} s vs {b['median']:.1f} s",
+                a["median"] <= b["median"])
+            add(f"excess time p99 vs {against}", f"<= 1.25 x {against}'s", f"{a['p99']:.1f} s vs {b['p99']:.1f} s",
+                a["p99"] <= 1.25 * b["p99"])
+    return out
+
+
+def _e(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2e}"
+
+
+def _p(x: float | None, nd: int = 2) -> str:
+    return "-" if x is None else f"{100 * x:.{nd}f} %"
+
+
+def _n(x: float | None, nd: int = 1) -> str:
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def markdown(*, summary: dict, collected: Collected, separation_m: float, model_path: str, seed: int,
+             runs: list[dict], images: dict[str, Path], worst: list[dict], worst_dir: str, doc_dir: Path,
+             sitl: dict | None, command: str, generated_utc: str, commit: str | None) -> str:
+    c = collected
+    P = summary["presets"]
+    names = c.presets
+    lines = ["# Safety case: Monte Carlo encounters", "",
+             f"<!-- GENERATED by {command}: do not edit by hand; re-run it. -->", "",
+             f"**Generated by `{command}`** on {generated_utc} (commit `{commit or '?'}`) from "
+             f"`{model_path}`, seed {seed}: **{c.encounters} encounters** flown with every preset "
+             f"({', '.join(f'`{p}`' for p in names)}), paired: the same encounter and engine seed for each preset, "
+             "on the fast engine, measured from truth. `off` is no avoidance (every vehicle flies its route "
+             "ignoring the others) and the reference for excess times. A loss of separation (LoS) is a true 3-D "
+             f"distance below {separation_m:g} m between two airborne vehicles; a deadlock is a vehicle not landed "
+             "within 3x its time without avoidance.", ""]
+    lines += ["## P(LoS) per encounter", ""]
+    rows = []
+    for p in names:
+        s = P[p]
+        rr = summary["risk_ratio"].get(p)
+        rows.append([f"`{p}`", str(s["encounters"]), str(s["los"]), _e(s["p_los"]),
+                     f"[{_e(s['p_los_lower95'])}, {_e(s['p_los_upper95_two_sided'])}]", _e(s["p_los_upper95"]),
+                     "-" if not rr or rr["value"] is None else
+                     f"{rr['value']:.4f} [{rr['lower95']:.4f}, {rr['upper95']:.4f}]",
+                     f"{s['deadlocks']} ({_p(s['deadlock_rate'])})", _n(s["min_separation_m"], 2)])
+    lines += _table(["preset", "encounters", "LoS", "P(LoS)", "95 % CI (Clopper-Pearson)", "upper 95 % (one-sided)",
+                     "risk ratio vs off [95 % CI]", "deadlocks", "closest (m)"], rows)
+    lines += ["", "By kind of encounter (cooperative: every vehicle avoids; non-cooperative: at least one intruder "
+              f"beacons but does not avoid, or hovers; slow: that intruder no faster than "
+              f"{stats.SLOW_INTRUDER_RATIO:g}x the slowest avoiding vehicle):", ""]
+    rows = []
+    for p in names:
+        s = P[p]
+        for g, label in (("cooperative", "cooperative"), ("noncooperative", "non-cooperative"),
+                         ("noncooperative_slow", "non-cooperative, slow intruder")):
+            x = s[g]
+            rows.append([f"`{p}`", label, str(x["encounters"]), str(x["los"]), _e(x["p_los"]),
+                         f"[{_e(x['p_los_lower95'])}, {_e(x['p_los_upper95_two_sided'])}]", _e(x["p_los_upper95"])])
+    lines += _table(["preset", "encounters", "n", "LoS", "P(LoS)", "95 % CI", "upper 95 %"], rows)
+    lines += ["", "The interval is the exact binomial (Clopper-Pearson) one; the one-sided upper bound is the "
+              "figure to compare with a target (for 0 of n it is 1 - 0.05^(1/n), about 3/n). The risk ratio is "
+              "P(LoS | preset) / P(LoS | off) on the same encounters, with the log-scale interval for paired "
+              "proportions (see `apfd/mc/stats.py`).", ""]
+    t = targets(summary)
+    if t:
+        lines += ["## Issue 15's targets for `safe`", ""]
+        lines += _table(["target", "wanted", "measured", "verdict"],
+                        [[x["target"], x["wanted"], x["measured"] or "-",
+                          {True: "met", False: "**missed**", None: "-"}[x["met"]]] for x in t])
+        lines += [""]
+    lines += ["## Deadlocks and excess time", ""]
+    rows = []
+    for p in names:
+        s = P[p]
+        e = s["excess_time_s"]
+        rows.append([f"`{p}`", f"{s['deadlocks']}", _p(s["deadlock_rate"], 3),
+                     f"[{_p(s['deadlock_rate_lower95'], 3)}, {_p(s['deadlock_rate_upper95'], 3)}]",
+                     str(e["vehicles"]), _n(e["median"]), _n(e["p90"]), _n(e["p99"]), _n(e["max"])])
+    lines += _table(["preset", "deadlocks", "rate", "95 % CI", "avoiding vehicles", "excess median (s)", "p90 (s)",
+                     "p99 (s)", "max (s)"], rows)
+    if "excess-time" in images:
+        lines += ["", f"![excess time]({_rel(images['excess-time'], doc_dir)})", ""]
+    lines += ["## LoS rate against each factor of the model", "",
+              "Each point is the share of encounters in that bin with a loss of separation, with its 95 % "
+              "Clopper-Pearson interval; encounters are binned by the factor as drawn (the nominal geometry; "
+              "what `off` then flew is its own row).", ""]
+    for f, (key, edges, label) in FACTORS.items():
+        if f in images:
+            lines += [f"### {label[0].upper() + label[1:]}", "", f"![LoS vs {f}]({_rel(images[f], doc_dir)})", ""]
+            rows = []
+            for b in range(len(edges) - 1):
+                cells = [f"{edges[b]:g} - {edges[b + 1]:g}"]
+                for p in names:
+                    n, los = c.bins[f][p][b]
+                    cells.append(f"{los}/{n}" + (f" ({_p(los / n, 1)})" if n else ""))
+                rows.append(cells)
+            lines += _table(["bin", *[f"`{p}` LoS" for p in names]], rows) + [""]
+    lines += boundary_lines(c, names)
+    lines += [f"## The {len(worst)} worst encounters of `{worst[0]['preset'] if worst else 'safe'}`", "",
+              f"Written as scenario files to `{worst_dir}/` (with `index.json`); each one re-runs exactly with "
+              "`apfd-sim FILE --seed SEED` (the seed is in the file's first lines), which is how a field failure "
+              "becomes a regression test (`tests/test_mc_worst.py` flies them).", ""]
+    rows = [[f"`{w['file']}`", w["why"], str(w["n_vehicles"]), "yes" if w["cooperative"] else "no",
+             _n(w["crossing_angle_deg"], 0), _n(w["miss_distance_m"]), _n(w["speed_ratio"], 2),
+             _n(w["off_min_sep_m"], 2), _n(w["min_sep_m"], 2), "yes" if w["deadlock"] else "no",
+             ", ".join(_n(x) for x in w["excess_s"]) or "-"] for w in worst]
+    lines += _table(["file", "why", "veh.", "coop.", "angle", "miss (m)", "speed ratio", "off min sep (m)",
+                     "min sep (m)", "deadlock", "excess (s)"], rows) + [""]
+    if sitl:
+        lines += sitl_lines(sitl)
+    lines += run_lines(runs, summary)
+    return "\n".join(lines)
+
+
+def boundary_lines(c: Collected, names: Sequence[str]) -> list[str]:
+    """Where physics wins: non-cooperative LoS against the intruder's speed ratio."""
+    f = "noncooperative-speed-ratio"
+    _, edges, _ = FACTORS[f]
+    out = ["## Where avoidance cannot win: a faster non-cooperative intruder", ""]
+    for p in names:
+        if p == "off":
+            continue
+        cells = c.bins[f][p]
+        first_bad = next((edges[b] for b, (n, los) in enumerate(cells) if n and stats.clopper_pearson(los, n)[0] > 0.01),
+                         None)
+        out.append(f"- `{p}`: " + ("no speed-ratio bin has a LoS rate whose lower 95 % bound exceeds 1 %."
+                                   if first_bad is None else
+                                   f"from an intruder/own speed ratio of {first_bad:g} on, the LoS rate's lower 95 % "
+                                   "bound exceeds 1 %: a non-avoiding intruder that much faster overtakes or meets a "
+                                   "vehicle that cannot get out of its way in time."))
+    return out + ["", f"(See the plot of LoS against the non-cooperative speed ratio above.)", ""]
+
+
+def sitl_lines(doc: dict) -> list[str]:
+    v = doc.get("arducopter", {})
+    out = ["## Fidelity against real ArduCopter SITL", "",
+           f"From `docs/sitl-fidelity.json` (tools/sitl_fidelity, {doc.get('date')}, ArduCopter "
+           f"{v.get('version') or 'unknown'}): a sample of encounters flown through the real `apfd --sitl` on "
+           "SITL and on the fast engine; see docs/sitl-fidelity.md for every vehicle.", ""]
+    rows = []
+    for r in doc.get("encounters", []):
+        rows.append([r["name"], r["preset"], _n(r["sitl"]["min_separation_m"], 2), _n(r["fast"]["min_separation_m"], 2),
+                     _n(r["sitl"]["excess_time_s"]), _n(r["fast"]["excess_time_s"]),
+                     "yes" if r["agree"]["all"] else "**no**"])
+    out += _table(["encounter", "preset", "min sep SITL (m)", "min sep fast (m)", "excess SITL (s)",
+                   "excess fast (s)", "fast predicts SITL"], rows)
+    s = doc.get("summary", {})
+    return out + ["", f"{s.get('agree', '?')} of {s.get('encounters', '?')} predicted.", ""]
+
+
+def run_lines(runs: list[dict], summary: dict) -> list[str]:
+    out = ["## The run", "",
+           "Every invocation of `apfd-mc` on the results directory (from its `runs.jsonl`): rows are "
+           "appended as batches finish, and `--resume` flies only the missing (encounter, preset) rows, so "
+           "a run can be split (for instance `off,paper` first, a later preset added) with the same rows as one go.", ""]
+    rows = []
+    for r in runs:
+        busy = r.get("run_busy_s") or 0.0
+        rows.append([r.get("started_utc", "-"), r.get("status", "-"), ",".join(r.get("presets", [])),
+                     str(r.get("flown_rows", "-")), str(r.get("workers", "-")), f"{(r.get('wall_s') or 0) / 60:.1f}",
+                     f"{r['flown_rows'] / busy:.2f}" if busy and r.get("flown_rows") else "-",
+                     f"{r['flown_rows'] / r['flying_wall_s']:.2f}" if r.get("flying_wall_s") and r.get("flown_rows") else "-",
+                     ", ".join(f"{x:.1f}" for x in (r.get("load_average") or [])[:1]) or "-",
+                     f"`{r.get('apfd_commit') or '?'}`"])
+    out += _table(["started (UTC)", "status", "presets", "rows", "workers", "wall (min)", "runs per busy worker-s",
+                   "runs per s", "load at end", "code"], rows)
+    return out + ["", "'Runs per busy worker-s' counts each worker's time inside the engine (on this shared "
+                  "2-core machine that is wall time, other developers' load included); `tools/bench --only mc` "
+                  "measures the CPU cost alone.", ""]
+
+
+def _rel(path: Path, doc_dir: Path) -> str:
+    try:
+        return path.resolve().relative_to(doc_dir.resolve()).as_posix()
+    except ValueError:
+        return path.as_posix()
