@@ -13,14 +13,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from apfd.sim.metrics import Resampled, pair_distance_series, resample  # noqa: E402
-from apfd.sim.tracks import RunResult  # noqa: E402
+from apfd import plotting
+from apfd.sim.metrics import Resampled, pair_distance_series, resample
+from apfd.sim.tracks import RunResult
 
 __all__ = ["plot_run", "trajectories", "speeds", "distances", "sweep_plot"]
 
@@ -33,8 +30,15 @@ def _title(result: RunResult, label: str) -> str:
 
 
 def trajectories(result: RunResult, path: Path, label: str = "") -> Path:
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
     many = len(result.tracks) > MAX_LEGEND
+    title = _title(result, label) + "\ntrajectories (o start, x waypoint, -- planned)"
+    with plotting.figure(path, title, "east (m)", "north (m)", size=plotting.MAP_SIZE, equal=True,
+                         legend=None if many else 8) as ax:
+        _trajectories(ax, result, many)
+    return path
+
+
+def _trajectories(ax, result: RunResult, many: bool) -> None:
     for vid, tr in sorted(result.tracks.items()):
         e = np.frombuffer(tr.east_m, dtype=np.float64)
         n = np.frombuffer(tr.north_m, dtype=np.float64)
@@ -47,35 +51,16 @@ def trajectories(result: RunResult, path: Path, label: str = "") -> Path:
             ax.plot(w[1], w[0], "x", color=c, ms=3 if many else 8)
         if tr.hover:
             ax.plot(tr.start[1], tr.start[0], "s", color=c, ms=10, mfc="none")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.set_title(_title(result, label) + "\ntrajectories (o start, x waypoint, -- planned)", fontsize=9)
-    if not many:
-        ax.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def speeds(result: RunResult, path: Path, label: str = "") -> Path:
-    fig, ax = plt.subplots(figsize=(7.0, 3.6))
     many = len(result.tracks) > MAX_LEGEND
-    for vid, tr in sorted(result.tracks.items()):
-        t = np.frombuffer(tr.t_s, dtype=np.float64)
-        v = np.hypot(np.frombuffer(tr.vn_m_s, dtype=np.float64), np.frombuffer(tr.ve_m_s, dtype=np.float64))
-        ax.plot(t, v, lw=0.7 if many else 1.3, label=None if many else f"UAV {vid}")
-    ax.set_xlabel("time since airborne (s)")
-    ax.set_ylabel("horizontal speed (m/s)")
-    ax.grid(True, alpha=0.3)
-    ax.set_title(_title(result, label) + ": speed vs time", fontsize=9)
-    if not many:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with plotting.figure(path, _title(result, label) + ": speed vs time", "time since airborne (s)",
+                         "horizontal speed (m/s)", legend=None if many else 8) as ax:
+        for vid, tr in sorted(result.tracks.items()):
+            t = np.frombuffer(tr.t_s, dtype=np.float64)
+            v = np.hypot(np.frombuffer(tr.vn_m_s, dtype=np.float64), np.frombuffer(tr.ve_m_s, dtype=np.float64))
+            ax.plot(t, v, lw=0.7 if many else 1.3, label=None if many else f"UAV {vid}")
     return path
 
 
@@ -83,13 +68,22 @@ def distances(result: RunResult, path: Path, separation_m: float = 15.0, label: 
               rs: Resampled | None = None) -> Path:
     rs = rs or resample(result.tracks)
     nv = len(rs.ids)
-    fig, ax = plt.subplots(figsize=(7.0, 3.6))
     pairs = [(a, b) for a in range(nv) for b in range(a + 1, nv)]
+    what = ("distance between each pair" if len(pairs) <= MAX_PAIRS
+            else "each vehicle's distance to its nearest neighbour")
+    with plotting.figure(path, _title(result, label) + f": {what}", "time since airborne (s)", "3-D distance (m)",
+                         ylim_bottom=0) as ax:
+        _distances(ax, rs, pairs)
+        ax.axhline(separation_m, color="red", ls="--", lw=1.0, label=f"separation {separation_m:g} m")
+    return path
+
+
+def _distances(ax, rs: Resampled, pairs: list[tuple[int, int]]) -> None:
+    nv = len(rs.ids)
     if len(pairs) <= MAX_PAIRS:
         for a, b in pairs:
             ax.plot(rs.t_s, pair_distance_series(rs, a, b), lw=1.2,
                     label=f"UAV {rs.ids[a]} - UAV {rs.ids[b]}" if len(pairs) <= MAX_LEGEND else None)
-        what = "distance between each pair"
     else:
         for a in range(nv):
             dn = rs.north - rs.north[a]
@@ -101,18 +95,6 @@ def distances(result: RunResult, path: Path, separation_m: float = 15.0, label: 
             d[a] = np.inf
             near = d.min(axis=0)
             ax.plot(rs.t_s, np.where(np.isfinite(near), near, np.nan), lw=0.5, alpha=0.6)
-        what = "each vehicle's distance to its nearest neighbour"
-    ax.axhline(separation_m, color="red", ls="--", lw=1.0, label=f"separation {separation_m:g} m")
-    ax.set_xlabel("time since airborne (s)")
-    ax.set_ylabel("3-D distance (m)")
-    ax.set_ylim(bottom=0)
-    ax.grid(True, alpha=0.3)
-    ax.set_title(_title(result, label) + f": {what}", fontsize=9)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def plot_run(result: RunResult, out_dir: Path, separation_m: float = 15.0, prefix: str = "",
@@ -135,24 +117,18 @@ def sweep_plot(key: str, values: Sequence[float], min_sep_m: Sequence[float | No
     def arr(xs: Sequence[float | None]) -> np.ndarray:
         return np.array([np.nan if x is None else x for x in xs], dtype=float)
 
-    fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    ax.plot(values, arr(min_sep_m), "o-", color="tab:blue", label="min separation")
-    ax.axhline(separation_m, color="tab:blue", ls="--", lw=0.8, alpha=0.7)
-    ax.set_xlabel(key)
-    ax.set_ylabel("minimum separation (m)", color="tab:blue")
-    ax.set_ylim(bottom=0)
-    ax2 = ax.twinx()
-    ax2.plot(values, arr(excess_worst_s), "s-", color="tab:red", label="excess time, worst")
-    ax2.plot(values, arr(excess_median_s), "^:", color="tab:orange", label="excess time, median")
-    ax2.set_ylabel("excess time (s)", color="tab:red")
-    ax2.set_ylim(bottom=min(0.0, float(np.nanmin(arr(excess_median_s))) if any(
-        x is not None for x in excess_median_s) else 0.0))
-    lines = ax.get_legend_handles_labels()
-    lines2 = ax2.get_legend_handles_labels()
-    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="best")
-    ax.grid(True, alpha=0.3)
-    ax.set_title(title or f"sweep of {key}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with plotting.figure(path, title or f"sweep of {key}", key, size=(7.0, 4.0), legend=None) as ax:
+        ax.plot(values, arr(min_sep_m), "o-", color="tab:blue", label="min separation")
+        ax.axhline(separation_m, color="tab:blue", ls="--", lw=0.8, alpha=0.7)
+        ax.set_ylabel("minimum separation (m)", color="tab:blue")
+        ax.set_ylim(bottom=0)
+        ax2 = ax.twinx()
+        ax2.plot(values, arr(excess_worst_s), "s-", color="tab:red", label="excess time, worst")
+        ax2.plot(values, arr(excess_median_s), "^:", color="tab:orange", label="excess time, median")
+        ax2.set_ylabel("excess time (s)", color="tab:red")
+        ax2.set_ylim(bottom=min(0.0, float(np.nanmin(arr(excess_median_s))) if any(
+            x is not None for x in excess_median_s) else 0.0))
+        lines = ax.get_legend_handles_labels()
+        lines2 = ax2.get_legend_handles_labels()
+        ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="best")
     return path
