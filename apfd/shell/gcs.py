@@ -56,6 +56,10 @@ class GcsReporter:
         else:
             self.say(statustext.state_change(state, event))
 
+    def id_conflict(self, sender_id: int) -> None:
+        """Another sender uses ``sender_id`` (ours or a neighbour's): the pilot must know."""
+        self.say(statustext.id_conflict(sender_id))
+
     def connected(self, mode: str) -> None:
         """Once the autopilot is there: say that we will not steer, in shadow or passive mode."""
         if mode in ("shadow", "passive"):
