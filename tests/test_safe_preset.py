@@ -230,3 +230,82 @@ def test_two_vehicles_whose_goals_are_too_close_come_to_rest_not_to_a_limit_cycl
     assert min_d > 15.0
     for cmds in commands:
         assert all(math.hypot(n, e) < 0.05 for n, e in cmds[-100:])  # the last 10 s: at rest
+
+
+# --- issue 15: non-avoiding vehicles from any bearing; occupied targets --------------------
+
+def test_a_faster_non_avoiding_vehicle_from_behind_is_stepped_away_from_not_fled():
+    # Behind us on our line, closing: eq. 3 points along our course (we cannot outrun it);
+    # feature 7 turns it square to the relative track, to the right of our course on a tie.
+    behind = nb(n=-60.0, vn=8.0, kind="noncoop")
+    plain = compute(own(vn=5.0), [behind], NORTH, only(closing_gate=True)).diagnostics.repulsion_sum
+    evade = compute(own(vn=5.0), [behind], NORTH, only(closing_gate=True, evade_noncoop=True)).diagnostics
+    assert abs(plain[1]) < 1e-9 and plain[0] > 0.0  # straight ahead: no help
+    assert evade.repulsion_sum[1] > 0.9 * math.hypot(*evade.repulsion_sum)  # east: our right
+    # A cooperative vehicle behind keeps plain repulsion (it avoids us itself).
+    coop = compute(own(vn=5.0), [nb(n=-60.0, vn=8.0)], NORTH, only(closing_gate=True, evade_noncoop=True))
+    assert abs(coop.diagnostics.repulsion_sum[1]) < 1e-9
+
+
+def test_evasion_passes_behind_a_crossing_vehicle_when_ahead_would_need_more_speed():
+    # We fly north at full speed; a non-avoiding vehicle comes from our right (east) heading
+    # west, on a collision course. Stepping ahead of it needs speed we do not have: slow down.
+    crossing = nb(n=60.0, e=60.0, vn=0.0, ve=-10.0, kind="noncoop")
+    out = compute(own(vn=10.0), [crossing], NORTH, only(closing_gate=True, evade_noncoop=True))
+    rep = out.diagnostics.repulsion_sum
+    assert rep[0] < 0.0  # backwards along our course: it passes ahead of us
+
+
+def test_a_target_held_by_a_lower_id_vehicle_makes_us_wait_not_circle():
+    p = only(yield_radius_m=60.0)
+    spot = Target(0.0, 0.0, -10.0)
+    lander = nb(sid=1, n=5.0, e=5.0, vn=0.0, ve=0.0)  # near our spot, not leaving it
+    waiting = compute(own(n=-40.0, vn=0.0), [lander], spot, p, own_id=2).diagnostics
+    assert waiting.holding and waiting.attraction == (0.0, 0.0)
+    # The lower id goes first: seen from the other side, nobody holds it back.
+    going = compute(own(n=-40.0, vn=0.0), [nb(sid=3, n=5.0, e=5.0, vn=0.0)], spot, p, own_id=2).diagnostics
+    assert not going.holding and going.attraction != (0.0, 0.0)
+    # A vehicle that is leaving our spot does not hold us; nor does one far from it.
+    leaving = nb(sid=1, n=5.0, e=5.0, vn=5.0, ve=5.0)
+    assert not compute(own(n=-40.0, vn=0.0), [leaving], spot, p, own_id=2).diagnostics.holding
+    assert not compute(own(n=-40.0, vn=0.0), [nb(sid=1, n=90.0, vn=0.0)], spot, p, own_id=2).diagnostics.holding
+    # Far from our own spot we keep flying towards it.
+    assert not compute(own(n=-200.0, vn=0.0), [lander], spot, p, own_id=2).diagnostics.holding
+
+
+def test_a_hovering_vehicle_on_our_waypoint_makes_us_hold_and_say_so():
+    p = only(yield_radius_m=60.0)
+    squatter = nb(sid=9, n=0.0, e=0.0, vn=0.0, ve=0.0, kind="noncoop")  # it never gives way
+    out = tick.step(tick.TickInput(1.0, own(n=-30.0, vn=0.0), (squatter,), Progress(), ControllerMemory()),
+                    Mission((Target(0.0, 0.0, -10.0),)), p, 0)
+    assert out.diagnostics.holding
+    assert tick.output_record(out)["diag"]["holding"] is True
+
+
+def _fly_suite(name, *overrides):
+    from pathlib import Path
+
+    from apfd.sim import scenario
+    from apfd.sim.cli import evaluate_pair, run_pair
+
+    sc = scenario.load(Path(__file__).resolve().parents[1] / "configs/scenarios/suite" / f"{name}.yaml", overrides)
+    return evaluate_pair(sc, *run_pair(sc, 0))
+
+
+def test_regression_non_avoiding_overtaker_from_behind_keeps_separation():
+    """Issue 15: 8 m/s non-avoider 100 m behind a 5 m/s safe vehicle on the same line (was 0.00 m)."""
+    rep = _fly_suite("overtake_noncoop")
+    assert not rep.loss_of_separation and not rep.deadlock, rep.min_separation_m
+    hole = _fly_suite("overtake_noncoop", "apf.evade_noncoop=false")
+    assert hole.loss_of_separation  # without feature 7 the hole is still there
+
+
+def test_regression_destinations_closer_than_ds_both_land_one_after_the_other():
+    """Issue 15: landing spots 10 m apart: one lands, the other waits, then lands (was: circling)."""
+    rep = _fly_suite("close_goals")
+    assert not rep.loss_of_separation and not rep.deadlock
+    assert all(v.completed for v in rep.vehicles)
+    first, second = sorted(rep.vehicles, key=lambda v: v.total_time_s)
+    assert first.id == 0  # the lower id goes first
+    hole = _fly_suite("close_goals", "apf.yield_radius_m=0")
+    assert hole.deadlock  # without feature 8 they circle for ever

@@ -21,6 +21,8 @@ from apfd.core.state import NeighborState, OwnState, VelocityCommand
 REPULSION_CEILING_M_S = 1.0e6
 # Below this distance two positions count as coinciding: eq. 3 has no direction there.
 COINCIDENT_M = 1.0e-6
+# A vehicle moving away from our target faster than this is leaving it, not occupying it.
+LEAVING_M_S = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,6 +59,8 @@ class ApfParams:
     vertical_margin_m: float = 0.0  # 5. ignore neighbours this far apart in altitude (0 = off)
     adsb_margin_m: float = 0.0  # 6. extra distance margin for non-cooperative traffic
     adsb_time_to_react: float = 0.0  # 6. gating horizon for ADS-B traffic (0 = same)
+    evade_noncoop: bool = False  # 7. step off a non-avoiding vehicle's relative track, any bearing
+    yield_radius_m: float = 0.0  # 8. target occupied within this by a vehicle with priority: hold (0 = off)
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,6 +112,7 @@ class Diagnostics:
     command_clipped: bool = False  # attraction + repulsion hit v_max
     rate_limited: bool = False
     caution: bool = False  # a close neighbour went silent: speed capped
+    holding: bool = False  # the target is occupied by a vehicle with priority: waiting, not circling
 
     @property
     def avoiding(self) -> bool:
@@ -183,6 +188,35 @@ def vertical_speed(own: OwnState, target: Target, params: ApfParams) -> float:
     return max(-params.climb_max_m_s, min(params.descent_max_m_s, vd))
 
 
+def target_occupied(target: Target, neighbors: tuple[NeighborState, ...] | list[NeighborState], own: OwnState,
+                    own_id: int, params: ApfParams) -> bool:
+    """Safe preset, feature 8: is the target taken by a vehicle that goes first?
+
+    Two vehicles whose targets are closer than their repulsion lets them come (a swarm
+    returning to neighbouring landing spots) cannot both arrive: with repulsion both ways
+    they circle each other for ever. A neighbour within ``yield_radius_m`` of our target
+    that is not flying away from it has priority when it does not avoid (it never gives
+    way: a hovering or non-cooperative vehicle) or has the lower id (both sides see the same
+    two ids, so exactly one of two apfd vehicles waits). The other one waits where it is
+    (still repelled, so it drifts out of the first one's way), and goes on once the first
+    has landed and fallen silent, or left.
+    """
+    radius_m = params.yield_radius_m
+    for n in neighbors:
+        if n.kind == "beacon" and n.sender_id >= own_id:
+            continue
+        if params.vertical_margin_m > 0.0 and abs(n.down_m - own.down_m) > params.vertical_margin_m:
+            continue
+        off_n, off_e = n.north_m - target.north_m, n.east_m - target.east_m
+        d = math.hypot(off_n, off_e)
+        if d >= radius_m:
+            continue
+        leaving_m_s = (off_n * n.vel_n_m_s + off_e * n.vel_e_m_s) / d if d > COINCIDENT_M else 0.0
+        if leaving_m_s < LEAVING_M_S:
+            return True
+    return False
+
+
 def _side(memory_sides: dict[int, tuple[int, float]], sender_id: int, want: int, now_s: float,
           hold_s: float) -> int:
     """Hysteresis: keep a side once chosen, for at least ``hold_s``."""
@@ -223,6 +257,10 @@ def compute(
             attraction = (to_target[0] / target_distance * speed, to_target[1] / target_distance * speed)
         else:
             attraction = (0.0, 0.0)
+    holding = (target is not None and target_distance < params.yield_radius_m
+               and target_occupied(target, neighbors, own, own_id, params))
+    if holding:
+        attraction = (0.0, 0.0)  # wait here (repulsion still acts) until the target is free
 
     # Eq. 2 and 3: repulsion from each neighbour that is gated in.
     sides = {sid: (side, since) for sid, side, since in memory.sides}
@@ -243,7 +281,7 @@ def compute(
     own_speed = math.hypot(ovn, ove)
     caution_r, stale_after = params.stale_caution_radius_m, params.stale_after_s
     min_radius, hold_s, alpha = params.min_radius_m, params.gate_hold_s, params.alpha
-    tie_break, fade_m = params.tie_break, params.gate_fade_m
+    tie_break, fade_m, evade = params.tie_break, params.gate_fade_m, params.evade_noncoop
     hypot = math.hypot
     for n in neighbors:
         sid = n.sender_id
@@ -289,7 +327,9 @@ def compute(
             direction = (rel[0] / d_true, rel[1] / d_true)
         else:
             direction = _coincident_direction(to_target, own_id)
-        if tie_break:
+        if evade and n.kind != "beacon":
+            direction = _evade(direction, magnitude, to_target, n, own, rel, sides, now_s, params)
+        elif tie_break:
             direction = _tie_break(direction, to_target, n, own, rel, sides, now_s, params)
         if reason != "gate_hold":
             gated_at[sid] = now_s
@@ -330,6 +370,7 @@ def compute(
         command_clipped=command_clipped,
         rate_limited=rate_limited,
         caution=caution,
+        holding=holding,
     )
     return ControlOutput(VelocityCommand(total[0], total[1], vd), diag, new_memory)
 
@@ -375,3 +416,45 @@ def _tie_break(direction: tuple[float, float], to_target: tuple[float, float], n
         return direction
     # Rotating the away-from-it vector by -angle turns it toward our right-hand side.
     return _rotate(direction, -side * math.radians(params.tie_break_angle_deg))
+
+
+def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[float, float], n: NeighborState,
+           own: OwnState, rel: tuple[float, float], sides: dict[int, tuple[int, float]], now_s: float,
+           params: ApfParams) -> tuple[float, float]:
+    """Safe preset, feature 7: step off the track of a vehicle that does not avoid.
+
+    Eq. 3 pushes straight away from the neighbour. For a faster vehicle overtaking from
+    behind on our line that is *along our course*: we cannot outrun it, and it closes
+    until it hits us (the fast engine measured 0.00 m, real SITL 0.27 m). From the side it
+    pushes us along its track. What increases the miss distance is moving across the
+    relative track: the repulsion is turned perpendicular to the relative velocity, toward
+    the side where the closest point of approach already lies (the CPA vector, whose
+    direction this is); a predicted miss under ``tie_break_miss_m`` is a tie, broken to the
+    right of our course. Any bearing: ahead, beside or behind. A vehicle moving away from
+    us gets plain repulsion. The side, once chosen, is held for ``tie_break_hold_s``.
+    Cooperative apfd vehicles keep the right-hand rule (feature 1): they avoid too.
+    """
+    vr_n, vr_e = own.vel_n_m_s - n.vel_n_m_s, own.vel_e_m_s - n.vel_e_m_s  # our velocity relative to it
+    vr2 = vr_n * vr_n + vr_e * vr_e
+    approach = rel[0] * vr_n + rel[1] * vr_e  # < 0: closing
+    if vr2 < 1e-9 or approach >= 0.0:
+        return direction
+    t_cpa = -approach / vr2
+    cpa_n, cpa_e = rel[0] + vr_n * t_cpa, rel[1] + vr_e * t_cpa  # it -> us at the closest approach
+    norm = math.sqrt(vr2)
+    right_n, right_e = -vr_e / norm, vr_n / norm  # the right of the relative velocity
+    # Which side gives the larger miss at the CPA: where it lies now (signed, + = right),
+    # plus what we can add by then, pushing at `push_m_s` (eq. 3's magnitude) and never
+    # faster than v_max (a push along our velocity at full speed adds almost nothing).
+    miss_m = right_n * cpa_n + right_e * cpa_e
+    along = right_n * own.vel_n_m_s + right_e * own.vel_e_m_s
+    gain_right = min(push_m_s, max(0.0, params.v_max - along))
+    gain_left = min(push_m_s, max(0.0, params.v_max + along))
+    right_m, left_m = miss_m + gain_right * t_cpa, -miss_m + gain_left * t_cpa
+    if abs(right_m - left_m) >= params.tie_break_miss_m:
+        want = 1 if right_m > left_m else -1
+    else:  # a tie (the same line): the right of our course
+        course = to_target if math.hypot(*to_target) > COINCIDENT_M else (own.vel_n_m_s, own.vel_e_m_s)
+        want = 1 if right_e * course[0] - right_n * course[1] >= 0.0 else -1
+    side = _side(sides, n.sender_id, want, now_s, params.tie_break_hold_s)
+    return (side * right_n, side * right_e)

@@ -26,6 +26,8 @@ SAFE: dict[str, Any] = {
     "vertical_margin_m": 20.0,
     "adsb_margin_m": 15.0,
     "adsb_time_to_react": 25.0,
+    "evade_noncoop": True,
+    "yield_radius_m": 60.0,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER, "safe": SAFE}

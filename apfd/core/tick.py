@@ -108,6 +108,7 @@ def output_record(out: TickOutput) -> dict:
             "command_clipped": d.command_clipped,
             "rate_limited": d.rate_limited,
             "caution": d.caution,
+            "holding": d.holding,
             "neighbors": [{"id": t.sender_id, "distance_m": t.distance_m, "gated_in": t.gated_in,
                            "repulsion": list(t.repulsion), "reason": t.reason} for t in d.neighbors],
         },

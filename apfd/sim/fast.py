@@ -147,6 +147,8 @@ _REVIEWED_FIELDS = frozenset({
     "adsb_margin_m", "adsb_time_to_react",
     "tie_break_miss_m", "gate_fade_m",  # fading only weakens repulsion inside the same reach
     "gate_hold_s",  # a held neighbour is in the memory's `gated`, which the cutoff always keeps
+    "evade_noncoop",  # turns the repulsion of a gated-in neighbour: same neighbours matter
+    "yield_radius_m",  # a neighbour within it of our target, so within twice it of us: in base_m
 })
 CUTOFF_SLACK_M = 1.0  # far above float rounding; keeps every comparison on the safe side
 
@@ -183,7 +185,9 @@ class _Cutoff:
     def __init__(self, params: ApfParams, speed_bound_m_s: float, enabled: bool = True) -> None:
         fields = {f.name for f in dataclasses.fields(ApfParams)}
         self.enabled = enabled and fields <= _REVIEWED_FIELDS
-        self.base_m = max(params.min_radius_m, params.stale_caution_radius_m)
+        # Feature 8 looks at neighbours within yield_radius_m of a target we are within
+        # yield_radius_m of: so within twice it of us.
+        self.base_m = max(params.min_radius_m, params.stale_caution_radius_m, 2.0 * params.yield_radius_m)
         self.ttr_s = max(params.time_to_react, params.adsb_time_to_react)
         self.closing = params.closing_gate
         self.predict_s = params.max_predict_s if params.predict else 0.0
