@@ -211,7 +211,7 @@ def target_occupied(target: Target, neighbors: tuple[NeighborState, ...] | list[
         d = math.hypot(off_n, off_e)
         if d >= radius_m:
             continue
-        leaving_m_s = (off_n * n.vel_n_m_s + off_e * n.vel_e_m_s) / d if d > COINCIDENT_M else 0.0
+        leaving_m_s = (off_n * n.vn_m_s + off_e * n.ve_m_s) / d if d > COINCIDENT_M else 0.0
         if leaving_m_s < LEAVING_M_S:
             return True
     return False
@@ -434,7 +434,7 @@ def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[flo
     us gets plain repulsion. The side, once chosen, is held for ``tie_break_hold_s``.
     Cooperative apfd vehicles keep the right-hand rule (feature 1): they avoid too.
     """
-    vr_n, vr_e = own.vel_n_m_s - n.vel_n_m_s, own.vel_e_m_s - n.vel_e_m_s  # our velocity relative to it
+    vr_n, vr_e = own.vn_m_s - n.vn_m_s, own.ve_m_s - n.ve_m_s  # our velocity relative to it
     vr2 = vr_n * vr_n + vr_e * vr_e
     approach = rel[0] * vr_n + rel[1] * vr_e  # < 0: closing
     if vr2 < 1e-9 or approach >= 0.0:
@@ -447,14 +447,14 @@ def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[flo
     # plus what we can add by then, pushing at `push_m_s` (eq. 3's magnitude) and never
     # faster than v_max (a push along our velocity at full speed adds almost nothing).
     miss_m = right_n * cpa_n + right_e * cpa_e
-    along = right_n * own.vel_n_m_s + right_e * own.vel_e_m_s
+    along = right_n * own.vn_m_s + right_e * own.ve_m_s
     gain_right = min(push_m_s, max(0.0, params.v_max - along))
     gain_left = min(push_m_s, max(0.0, params.v_max + along))
     right_m, left_m = miss_m + gain_right * t_cpa, -miss_m + gain_left * t_cpa
     if abs(right_m - left_m) >= params.tie_break_miss_m:
         want = 1 if right_m > left_m else -1
     else:  # a tie (the same line): the right of our course
-        course = to_target if math.hypot(*to_target) > COINCIDENT_M else (own.vel_n_m_s, own.vel_e_m_s)
+        course = to_target if math.hypot(*to_target) > COINCIDENT_M else (own.vn_m_s, own.ve_m_s)
         want = 1 if right_e * course[0] - right_n * course[1] >= 0.0 else -1
     side = _side(sides, n.sender_id, want, now_s, params.tie_break_hold_s)
     return (side * right_n, side * right_e)

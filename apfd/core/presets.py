@@ -27,7 +27,7 @@ SAFE: dict[str, Any] = {
     "adsb_margin_m": 15.0,
     "adsb_time_to_react": 25.0,
     "evade_noncoop": True,
-    "yield_radius_m": 60.0,
+    "yield_radius_m": 45.0,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER, "safe": SAFE}

@@ -62,6 +62,7 @@ SUPPORTED_FIELDS = frozenset({
     "tie_break_hold_s", "closing_gate", "gate_hold_s", "gate_fade_m", "min_radius_m", "predict",
     "max_predict_s", "gps_margin_m", "stale_after_s", "stale_caution_radius_m", "stale_speed_m_s",
     "accel_limit_m_s2", "vertical_margin_m", "adsb_margin_m", "adsb_time_to_react",
+    "evade_noncoop", "yield_radius_m",
 })
 KIND_CODES = {"beacon": 0, "noncoop": 1, "adsb": 2}
 
@@ -284,12 +285,26 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     ok = has_t & (tdist > COINCIDENT_M)
     att_n = np.where(ok, to_n / tdist * speed, 0.0)
     att_e = np.where(ok, to_e / tdist * speed, 0.0)
-
-    # --- eq. 2 and 3, per (vehicle, neighbour)
     o = nb.owner
-    now = t_s[o]
     vert_m = A["vertical_margin_m"][o]
     vertical = (vert_m > 0.0) & (np.abs(nb.down_m - od[o]) > vert_m)
+    # apf.target_occupied (safe, feature 8): wait while a neighbour with priority holds the target
+    yield_r = A["yield_radius_m"]
+    near_goal = has_t & (tdist < yield_r)
+    if near_goal[o].any():
+        off_n = nb.north_m - tgt_n[o]
+        off_e = nb.east_m - tgt_e[o]
+        dg = hypot(off_n, off_e)
+        leaving = np.where(dg > COINCIDENT_M, (off_n * nb.vn + off_e * nb.ve) / dg, 0.0)
+        prio = (nb.kind != 0) | (nb.sender_id < own_id[o])
+        occ = near_goal[o] & prio & ~vertical & (dg < yield_r[o]) & (leaving < apf.LEAVING_M_S)
+        holding = np.zeros(nv, dtype=bool)
+        holding[o[occ]] = True
+        att_n = np.where(holding, 0.0, att_n)
+        att_e = np.where(holding, 0.0, att_e)
+
+    # --- eq. 2 and 3, per (vehicle, neighbour)
+    now = t_s[o]
     nvn, nve = nb.vn, nb.ve
     lead = np.minimum(nb.age_s, A["max_predict_s"][o])
     lead = _pmax0(lead)
@@ -332,7 +347,47 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
 
     # --- tie-break (safe, feature 1) with its side hysteresis
     has_side, side, since = nb.has_side.copy(), nb.side.copy(), nb.side_since.copy()
-    tb = gin & A["tie_break"][o]
+    ev = gin & A["evade_noncoop"][o] & (nb.kind != 0)
+    tb = gin & A["tie_break"][o] & ~ev
+    if ev.any():  # apf._evade (safe, feature 7): square to the relative velocity, the wider side
+        k = np.flatnonzero(ev)
+        ok_ = o[k]
+        vr0 = ovn[ok_] - nvn[k]
+        vr1 = ove[ok_] - nve[k]
+        vr2 = vr0 * vr0 + vr1 * vr1
+        rn, re = rel_n[k], rel_e[k]
+        approach = rn * vr0 + re * vr1
+        act = ~((vr2 < 1e-9) | (approach >= 0.0))
+        k, ok_, vr0, vr1, vr2, rn, re, approach = (x[act] for x in (k, ok_, vr0, vr1, vr2, rn, re, approach))
+        t_cpa = -approach / vr2
+        cpa0 = rn + vr0 * t_cpa
+        cpa1 = re + vr1 * t_cpa
+        norm = np.sqrt(vr2)
+        right0 = -vr1 / norm
+        right1 = vr0 / norm
+        miss = right0 * cpa0 + right1 * cpa1
+        along = right0 * ovn[ok_] + right1 * ove[ok_]
+        push = mag[k]
+        vm_ = v_max[ok_]
+        g_r = _pmax0(vm_ - along)
+        g_r = np.where(g_r < push, g_r, push)
+        g_l = _pmax0(vm_ + along)
+        g_l = np.where(g_l < push, g_l, push)
+        right_m = miss + g_r * t_cpa
+        left_m = -miss + g_l * t_cpa
+        tn_, te_ = to_n[ok_], to_e[ok_]
+        use_t = hypot(tn_, te_) > COINCIDENT_M
+        c0 = np.where(use_t, tn_, ovn[ok_])
+        c1 = np.where(use_t, te_, ove[ok_])
+        want = np.where(np.abs(right_m - left_m) >= A["tie_break_miss_m"][ok_],
+                        np.where(right_m > left_m, 1, -1),
+                        np.where(right1 * c0 - right0 * c1 >= 0.0, 1, -1)).astype(side.dtype)
+        held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < A["tie_break_hold_s"][ok_]))
+        side[k] = np.where(held, side[k], want)
+        since[k] = np.where(held, since[k], now[k])
+        has_side[k] = True
+        dir_n[k] = side[k] * right0
+        dir_e[k] = side[k] * right1
     if tb.any():
         k = np.flatnonzero(tb)
         ok_ = o[k]
