@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench paper suite clean
+.PHONY: demo test test-fast bench paper suite clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -17,8 +17,14 @@ $(STAMP): $(PY) pyproject.toml
 demo: $(STAMP)
 	$(PY) tools/demo.py --config-dir configs/demo --out out/demo
 
+# The real-time tests mostly wait on real time (flights at 1x): four side by side keep the whole
+# suite under 10 minutes on 2 cores. `make test-fast` is the unit and property part (< 1 min).
+TEST_WORKERS ?= 4
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal
+
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
 
 bench: $(STAMP)
 	$(PY) tools/bench
