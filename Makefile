@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench paper suite clean
+.PHONY: demo test test-fast bench paper suite safety-case clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,10 @@ paper: $(STAMP)
 
 suite: $(STAMP)
 	$(PY) tools/suite
+
+# The Monte Carlo safety case (docs/safety-case.md): 20 000 encounters x off,paper,safe, resumable.
+safety-case: $(STAMP)
+	$(PY) tools/safety_case --encounters 20000
 
 clean:
 	rm -rf out .pytest_cache build *.egg-info
