@@ -37,8 +37,8 @@ __all__ = ["main", "build_parser", "plan_batches", "CONNECT_TIMEOUT_S"]
 
 CONNECT_TIMEOUT_S = 10.0  # reaching a scheduler
 WORKERS_TIMEOUT_S = 15.0  # a reached scheduler must have a worker by then
-TASK_TARGET_S = 5.0  # a task this long keeps Dask's per-task overhead (a few ms) far below 5 %
-RUN_COST_S = 0.12  # one encounter-run on this machine's cores, for sizing batches only
+TASK_TARGET_S = 4.0  # of CPU per task: Dask's per-task cost (tens of ms at most, rows included) stays < 1 %
+RUN_COST_S = 0.05  # CPU of one encounter-run on this machine (tools/bench --only mc), for sizing batches only
 DEFAULT_PRESETS = (OFF, "paper", "safe")
 
 
@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="results directory (default out/mc/MODEL-sSEED)")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON ('-' for stdout)")
     p.add_argument("--resume", action="store_true", help="continue the results in DIR (fly only missing rows)")
-    p.add_argument("--batch", type=int, metavar="B", help="encounters per Dask task (default: about 5 s of work)")
+    p.add_argument("--batch", type=int, metavar="B", help="encounters per Dask task (default: about 4 CPU-seconds of work)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -82,10 +82,10 @@ def plan_batches(jobs: list, batch: int) -> list[list]:
     return [jobs[k:k + batch] for k in range(0, len(jobs), batch)]
 
 
-def _batch_size(requested: int | None, n_jobs: int, n_presets: int, workers: int) -> int:
+def _batch_size(requested: int | None, n_jobs: int, runs_per_job: float, workers: int) -> int:
     if requested is not None:
         return requested
-    by_time = max(1, round(TASK_TARGET_S / (RUN_COST_S * n_presets)))
+    by_time = max(1, round(TASK_TARGET_S / (RUN_COST_S * runs_per_job)))
     by_balance = max(1, n_jobs // (4 * max(1, workers)))  # several tasks per worker: the ends finish together
     return max(1, min(by_time, by_balance))
 
@@ -253,12 +253,13 @@ def _main(args: argparse.Namespace) -> int:
     busy_s = 0.0
     try:
         if args.workers == 0:
-            n_workers, stream = 1, None
+            n_workers = 1
         else:
             executor = _Dask(args.workers, args.scheduler)
             n_workers = executor.n_workers
         t_ready = time.monotonic()  # the cluster is up: from here on the encounters are flown
-        batch = _batch_size(args.batch, len(jobs), len(presets), n_workers)
+        runs_per_job = sum(len(todo) for _, todo, _ in jobs) / len(jobs) if jobs else 1.0
+        batch = _batch_size(args.batch, len(jobs), runs_per_job, n_workers)
         batches = plan_batches(jobs, batch)
         where = (f"scheduler {args.scheduler}" if args.scheduler else
                  "this process" if executor is None else "a local Dask cluster")
