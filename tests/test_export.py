@@ -58,9 +58,9 @@ def test_tlog_round_trip_gives_the_same_separations(tmp_path):
     assert rep.neighbors[7].min_distance_m == pytest.approx(min(seen), abs=1e-9)
     # read back by our own tlog import: own track from GLOBAL_POSITION_INT, the neighbour
     # from ADSB_VEHICLE (apfd's ICAO block), paired with the vehicle that reported it
-    tracks = tlog.read([res.path])
-    assert sorted(tracks) == [3] and len(tracks[3]) == 260
-    origin = tlog.build(tracks)
+    fixes = tlog.read([res.path])
+    assert sorted(fixes) == [3] and len(fixes[3]) == 260
+    origin, tracks = tlog.build(fixes)
     traffic = tlog.read_traffic([res.path], origin)
     assert sorted(traffic) == [(3, 7)]
     (pair,) = tlog.traffic_pairs(tracks, traffic, 10.0, tracks[3].t_s[0])

@@ -71,16 +71,16 @@ def head_on(tmp_path) -> Path:
 
 
 def test_tracks_from_one_tlog_with_two_sysids(head_on):
-    tracks = tlog.read([head_on])
-    assert sorted(tracks) == [1, 2]  # the GCS (255) is no vehicle
-    tr = tracks[2]  # written as MAVLink 1: read too
-    assert len(tr) == 301 and tr.duplicates == 0
+    fixes = tlog.read([head_on])
+    assert sorted(fixes) == [1, 2]  # the GCS (255) is no vehicle
+    assert len(fixes[2]) == 301 and fixes[2].duplicates == 0  # written as MAVLink 1: read too
+    _, tracks = tlog.build(fixes)
+    tr = tracks[2]
     assert tr.t_s[0] == pytest.approx(T0 + 0.004, abs=1e-6)  # the tlog timestamp, not time_boot_ms
-    tlog.build(tracks)
-    n, e, d = tracks[2].ned[150]  # t = 30 s
+    n, e, d = tr.north_m[150], tr.east_m[150], tr.down_m[150]  # t = 30 s
     assert n == pytest.approx(150.0, abs=0.02) and e == pytest.approx(OFFSET_E, abs=0.02)
     assert d == pytest.approx(-CLIMB, abs=0.01)  # AMSL altitudes, origin at vehicle 1's first fix
-    assert tr.vel[0] == pytest.approx((-SPEED, 0.0, 0.0))
+    assert (tr.vn_m_s[0], tr.ve_m_s[0], tr.vd_m_s[0]) == pytest.approx((-SPEED, 0.0, 0.0))
 
 
 def test_separation_matches_the_geometry(head_on):

@@ -8,7 +8,8 @@ from typing import Sequence
 
 from apfd import plotting
 from apfd.replay.flights import RunReplay, Series
-from apfd.replay.tlog import Grid, Track, VehicleReplay, pair_series
+from apfd.replay.tlog import Grid, VehicleReplay, pair_series
+from apfd.sim.tracks import Track
 
 
 def plot_prefix(rep: RunReplay, reps: Sequence[RunReplay]) -> str:
@@ -85,20 +86,20 @@ def plot_tlog(g: Grid, tracks: dict[int, Track], reps: dict[int, VehicleReplay],
     with plotting.figure(paths[0], "tlog trajectories (o first sample; red: apfd would have been avoiding)",
                          "east (m)", "north (m)", size=plotting.MAP_SIZE, equal=True) as ax:
         for k, (sid, tr) in enumerate(sorted(tracks.items())):
-            ned = np.asarray(tr.ned)
-            ax.plot(ned[:, 1], ned[:, 0], lw=1.3, color=f"C{k}", label=f"sysid {sid}")
-            ax.plot(ned[0, 1], ned[0, 0], "o", color=f"C{k}")
+            north, east = np.asarray(tr.north_m), np.asarray(tr.east_m)
+            ax.plot(east, north, lw=1.3, color=f"C{k}", label=f"sysid {sid}")
+            ax.plot(east[0], north[0], "o", color=f"C{k}")
             vr = reps[sid]
             av = [i for i, a in enumerate(vr.avoiding) if a]
             if av:
                 at = [vr.t_rel_s[i] + t0 for i in av]
-                ax.plot(np.interp(at, tr.t_s, ned[:, 1]), np.interp(at, tr.t_s, ned[:, 0]), ".", ms=2,
+                ax.plot(np.interp(at, tr.t_s, east), np.interp(at, tr.t_s, north), ".", ms=2,
                         color="tab:red")
 
     with plotting.figure(paths[1], "speed vs time (dotted: what apfd would have commanded)",
                          "time since first sample (s)", "horizontal speed (m/s)", legend=7) as ax:
         for k, (sid, tr) in enumerate(sorted(tracks.items())):
-            ax.plot(np.asarray(tr.t_s) - t0, [math.hypot(v[0], v[1]) for v in tr.vel], lw=1.2, color=f"C{k}",
+            ax.plot(np.asarray(tr.t_s) - t0, np.hypot(tr.vn_m_s, tr.ve_m_s), lw=1.2, color=f"C{k}",
                     label=f"sysid {sid} measured")
             vr = reps[sid]
             if vr.ticks:

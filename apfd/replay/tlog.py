@@ -50,6 +50,7 @@ from apfd.core.geo import GeoOrigin
 from apfd.core.mission import Mission, Progress
 from apfd.core.rounding import rounded as _r
 from apfd.core.state import NeighborState, OwnState
+from apfd.sim.tracks import Track
 
 AIRBORNE_REL_ALT_M = 1.0  # above home: in the air
 GAP_S = 2.0  # no sample for this long: the track has a hole, nothing is interpolated across
@@ -65,29 +66,34 @@ class TlogError(ValueError):
 
 
 @dataclass
-class Track:
-    """One vehicle's GLOBAL_POSITION_INT samples, in time order."""
+class Fixes:
+    """One vehicle's GLOBAL_POSITION_INT samples as the tlog holds them, in time order:
+    (tlog time in Unix seconds, lat, lon, AMSL alt m, alt above home m, NED velocity m/s)."""
 
     sysid: int
-    t_s: list[float] = field(default_factory=list)  # tlog timestamp, Unix seconds
-    lat_deg: list[float] = field(default_factory=list)
-    lon_deg: list[float] = field(default_factory=list)
-    alt_m: list[float] = field(default_factory=list)  # AMSL
-    rel_alt_m: list[float] = field(default_factory=list)  # above home
-    vel: list[tuple[float, float, float]] = field(default_factory=list)  # NED m/s
-    ned: list[tuple[float, float, float]] = field(default_factory=list)  # filled by build()
+    rows: list[tuple[float, float, float, float, float, tuple[float, float, float]]] = field(default_factory=list)
     duplicates: int = 0
 
     def __len__(self) -> int:
-        return len(self.t_s)
+        return len(self.rows)
 
-    def airborne(self, k: int) -> bool:
-        return self.rel_alt_m[k] > AIRBORNE_REL_ALT_M
 
-    def latest(self, t: float) -> int | None:
-        """Index of the latest sample at or before ``t``."""
-        k = bisect.bisect_right(self.t_s, t) - 1
-        return k if k >= 0 else None
+def track_of(vehicle_id: int, rows: Sequence[tuple], origin: GeoOrigin) -> Track:
+    """A :class:`apfd.sim.tracks.Track` (times: Unix seconds) from geodetic rows, NED about ``origin``;
+    airborne above :data:`AIRBORNE_REL_ALT_M` over home."""
+    tr = Track(vehicle_id, (0.0, 0.0), ())
+    for t, lat, lon, alt, rel_alt, (vn, ve, vd) in rows:
+        n, e, d = origin.to_ned(lat, lon, alt)
+        tr.append(t, n, e, d, vn, ve, vd, rel_alt > AIRBORNE_REL_ALT_M, 0)
+    if len(tr):
+        tr.start = (tr.north_m[0], tr.east_m[0])
+    return tr
+
+
+def latest(tr: Track, t: float) -> int | None:
+    """Index of the latest sample at or before ``t``."""
+    k = bisect.bisect_right(tr.t_s, t) - 1
+    return k if k >= 0 else None
 
 
 def _mavutil():
@@ -100,14 +106,14 @@ def _mavutil():
     return mavutil
 
 
-def read(paths: Sequence[str | Path], on_progress: Callable[[float, str], None] | None = None) -> dict[int, Track]:
-    """Every vehicle's track from one or more tlogs, merged by system id.
+def read(paths: Sequence[str | Path], on_progress: Callable[[float, str], None] | None = None) -> dict[int, Fixes]:
+    """Every vehicle's position fixes from one or more tlogs, merged by system id.
 
     A packet seen twice (the same vehicle in two ground stations' tlogs) is kept once. A
     torn end (the ground station killed mid-write) is simply the end.
     """
     mavutil = _mavutil()
-    tracks: dict[int, Track] = {}
+    tracks: dict[int, Fixes] = {}
     seen: set[tuple] = set()
     samples: dict[int, list[tuple]] = {}
     for i, path in enumerate(paths):
@@ -129,10 +135,10 @@ def read(paths: Sequence[str | Path], on_progress: Callable[[float, str], None] 
                     continue
                 key = (sysid, msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz)
                 if key in seen:
-                    tracks.setdefault(sysid, Track(sysid)).duplicates += 1
+                    tracks.setdefault(sysid, Fixes(sysid)).duplicates += 1
                     continue
                 seen.add(key)
-                tracks.setdefault(sysid, Track(sysid))
+                tracks.setdefault(sysid, Fixes(sysid))
                 samples.setdefault(sysid, []).append(
                     (float(msg._timestamp), msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
                      msg.relative_alt * 1e-3, (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)))
@@ -140,28 +146,18 @@ def read(paths: Sequence[str | Path], on_progress: Callable[[float, str], None] 
             conn.close()
     for sysid, rows in samples.items():
         rows.sort(key=lambda r: r[0])
-        tr = tracks[sysid]
-        for t, lat, lon, alt, rel, vel in rows:
-            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0) or (lat == 0.0 and lon == 0.0):
-                continue  # no fix yet: ArduPilot sends zeros
-            tr.t_s.append(t)
-            tr.lat_deg.append(lat)
-            tr.lon_deg.append(lon)
-            tr.alt_m.append(alt)
-            tr.rel_alt_m.append(rel)
-            tr.vel.append(vel)
+        tracks[sysid].rows = [r for r in rows if -90.0 <= r[1] <= 90.0 and -180.0 <= r[2] <= 180.0
+                              and not (r[1] == 0.0 and r[2] == 0.0)]  # no fix yet: ArduPilot sends zeros
     return {sid: tr for sid, tr in sorted(tracks.items()) if len(tr)}
 
 
-def build(tracks: dict[int, Track]) -> GeoOrigin:
-    """NED positions about the first position of all: fills every ``Track.ned``."""
-    if not tracks:
+def build(fixes: dict[int, Fixes]) -> tuple[GeoOrigin, dict[int, Track]]:
+    """Each vehicle's track, NED about the first position of all (the origin)."""
+    if not fixes:
         raise TlogError("no GLOBAL_POSITION_INT with a position fix in the tlog(s)")
-    first = min(tracks.values(), key=lambda tr: tr.t_s[0])
-    origin = GeoOrigin(first.lat_deg[0], first.lon_deg[0], first.alt_m[0])
-    for tr in tracks.values():
-        tr.ned = [origin.to_ned(la, lo, al) for la, lo, al in zip(tr.lat_deg, tr.lon_deg, tr.alt_m)]
-    return origin
+    first = min(fixes.values(), key=lambda f: f.rows[0][0])
+    origin = GeoOrigin(*first.rows[0][1:4])
+    return origin, {sid: track_of(sid, f.rows, origin) for sid, f in fixes.items()}
 
 
 # --------------------------------------------------------------------------------------
@@ -193,16 +189,15 @@ def grid(tracks: dict[int, Track], rate_hz: float) -> Grid:
     for row, sid in enumerate(ids):
         tr = tracks[sid]
         ts = np.asarray(tr.t_s)
-        ned = np.asarray(tr.ned)
-        rel = np.asarray(tr.rel_alt_m)
+        flying = np.asarray(tr.airborne, dtype=bool)
         inside = (t >= ts[0]) & (t <= ts[-1])
         hi = np.clip(np.searchsorted(ts, t, side="left"), 0, len(ts) - 1)
         lo = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 1)
         no_gap = (ts[hi] - ts[lo]) <= GAP_S
         ok = inside & no_gap
-        for arr, col in ((north, 0), (east, 1), (down, 2)):
-            arr[row, ok] = np.interp(t[ok], ts, ned[:, col])
-        air[row] = ok & (rel[lo] > AIRBORNE_REL_ALT_M) & (rel[hi] > AIRBORNE_REL_ALT_M)
+        for arr, xs in ((north, tr.north_m), (east, tr.east_m), (down, tr.down_m)):
+            arr[row, ok] = np.interp(t[ok], ts, np.asarray(xs))
+        air[row] = ok & flying[lo] & flying[hi]
     return Grid(ids, t, north, east, down, air)
 
 
@@ -281,10 +276,13 @@ class VehicleReplay:
     # (start, end, neighbour ids gated in, closest horizontal distance in it)
 
 
+def _own(tr: Track, k: int) -> OwnState:
+    return OwnState(tr.north_m[k], tr.east_m[k], tr.down_m[k], tr.vn_m_s[k], tr.ve_m_s[k], tr.vd_m_s[k])
+
+
 def _neighbor(tr: Track, k: int, t: float) -> NeighborState:
-    n, e, d = tr.ned[k]
-    vn, ve, vd = tr.vel[k]
-    return NeighborState(tr.sysid, n, e, d, vn, ve, vd, t - tr.t_s[k], "beacon")
+    return NeighborState(tr.vehicle_id, tr.north_m[k], tr.east_m[k], tr.down_m[k], tr.vn_m_s[k], tr.ve_m_s[k],
+                         tr.vd_m_s[k], t - tr.t_s[k], "beacon")
 
 
 def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "none", rate_hz: float = RATE_HZ,
@@ -301,29 +299,28 @@ def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "n
     for vi, (sid, tr) in enumerate(sorted(tracks.items())):
         vr = out[sid] = VehicleReplay(sid)
         if target == "last":
-            n, e, d = tr.ned[-1]
-            plan = Mission((Target(n, e, d),), 1.0)
+            plan = Mission((Target(tr.north_m[-1], tr.east_m[-1], tr.down_m[-1]),), 1.0)
         else:
             plan = Mission((), 1.0)
         memory, progress = ControllerMemory(), Progress()
-        others = [o for o in tracks.values() if o.sysid != sid]
+        others = [o for o in tracks.values() if o.vehicle_id != sid]
         n_ticks = int(math.floor((tr.t_s[-1] - tr.t_s[0]) * rate_hz)) + 1
         open_iv: list[Any] | None = None
         for i in range(n_ticks):
             t = tr.t_s[0] + i * period
             if on_progress is not None and i % 2000 == 0:
                 on_progress((vi + i / n_ticks) / len(tracks), f"apfd on vehicle {sid}")
-            k = tr.latest(t)
-            if k is None or t - tr.t_s[k] > TELEMETRY_TIMEOUT_S or not tr.airborne(k):
+            k = latest(tr, t)
+            if k is None or t - tr.t_s[k] > TELEMETRY_TIMEOUT_S or not tr.airborne[k]:
                 if open_iv is not None:
                     vr.intervals.append(tuple(open_iv))  # type: ignore[arg-type]
                     open_iv = None
                 continue
-            n, e, d = tr.ned[k]
-            own = OwnState(n, e, d, *tr.vel[k])
+            own = _own(tr, k)
+            n, e = own.north_m, own.east_m
             neighbors = []
             for o in (others if avoid else ()):
-                ko = o.latest(t)
+                ko = latest(o, t)
                 if ko is not None and t - o.t_s[ko] <= neighbor_timeout_s:
                     neighbors.append(_neighbor(o, ko, t))
             res = tick.step(tick.TickInput(t, own, tuple(neighbors), progress, memory), plan, params, sid)
@@ -363,19 +360,19 @@ def counterfactual(tracks: dict[int, Track], params: ApfParams, target: str = "n
 # --------------------------------------------------------------------------------------
 # Summary (the JSON form; tables and plots: apfd.replay.report, apfd.replay.plots)
 
-def summary(paths: Sequence[str | Path], tracks: dict[int, Track], origin: GeoOrigin, prs: list[Pair],
-            reps: dict[int, VehicleReplay], params: ApfParams, sets: Sequence[str], target: str,
+def summary(paths: Sequence[str | Path], tracks: dict[int, Track], duplicates: dict[int, int], origin: GeoOrigin,
+            prs: list[Pair], reps: dict[int, VehicleReplay], params: ApfParams, sets: Sequence[str], target: str,
             rate_hz: float) -> dict[str, Any]:
     t0 = min(tr.t_s[0] for tr in tracks.values())
     period = 1.0 / rate_hz
     vehicles = []
     for sid, tr in tracks.items():
         vr = reps[sid]
-        airborne = [k for k in range(len(tr)) if tr.airborne(k)]
-        speeds = [math.hypot(v[0], v[1]) for v in tr.vel]
+        airborne = [k for k in range(len(tr)) if tr.airborne[k]]
+        speeds = [math.hypot(vn, ve) for vn, ve in zip(tr.vn_m_s, tr.ve_m_s)]
         first_av = next((t for t, a in zip(vr.t_rel_s, vr.avoiding) if a), None)
         vehicles.append({
-            "sysid": sid, "samples": len(tr), "duplicates_dropped": tr.duplicates,
+            "sysid": sid, "samples": len(tr), "duplicates_dropped": duplicates.get(sid, 0),
             "first_t_s": _r(tr.t_s[0] - t0), "last_t_s": _r(tr.t_s[-1] - t0),
             "airborne_from_s": _r(tr.t_s[airborne[0]] - t0) if airborne else None,
             "airborne_to_s": _r(tr.t_s[airborne[-1]] - t0) if airborne else None,
@@ -427,15 +424,8 @@ def read_traffic(paths: Sequence[str | Path], origin: GeoOrigin) -> dict[tuple[i
     out = {}
     for key, samples in sorted(rows.items()):
         samples.sort(key=lambda r: r[0])
-        tr = out[key] = Track(key[1])
-        for t, lat, lon, alt, vel in samples:
-            tr.t_s.append(t)
-            tr.lat_deg.append(lat)
-            tr.lon_deg.append(lon)
-            tr.alt_m.append(alt)
-            tr.rel_alt_m.append(math.inf)  # airborne as far as it is concerned: the reporter decides
-            tr.vel.append(vel)
-        tr.ned = [origin.to_ned(la, lo, al) for la, lo, al in zip(tr.lat_deg, tr.lon_deg, tr.alt_m)]
+        # airborne as far as it is concerned (above home: inf): the reporter decides
+        out[key] = track_of(key[1], [(t, lat, lon, alt, math.inf, vel) for t, lat, lon, alt, vel in samples], origin)
     return out
 
 
@@ -459,8 +449,8 @@ def analyse(paths: Sequence[str | Path], params: ApfParams, sets: Sequence[str] 
         raise TlogError(f"target {target!r}: expected none or last")
     if not 1.0 <= rate_hz <= 100.0:
         raise TlogError(f"rate {rate_hz!r} Hz: expected 1..100")
-    tracks = read(paths, on_progress)
-    origin = build(tracks)
+    fixes = read(paths, on_progress)
+    origin, tracks = build(fixes)
     traffic = read_traffic(paths, origin)
     if len(tracks) < 2 and not traffic:
         raise TlogError(f"only one vehicle (system id {', '.join(map(str, tracks))}) and no apfd traffic "
@@ -468,4 +458,4 @@ def analyse(paths: Sequence[str | Path], params: ApfParams, sets: Sequence[str] 
     g = grid(tracks, rate_hz)
     prs = pairs(g, float(g.t_s[0])) + traffic_pairs(tracks, traffic, rate_hz, float(g.t_s[0]))
     reps = counterfactual(tracks, params, target, rate_hz, avoid=avoid, on_progress=on_progress)
-    return summary(paths, tracks, origin, prs, reps, params, sets, target, rate_hz), tracks, g, reps
+    return summary(paths, tracks, {sid: f.duplicates for sid, f in fixes.items()}, origin, prs, reps, params, sets, target, rate_hz), tracks, g, reps
