@@ -129,7 +129,7 @@ def test_version_from_the_boot_statustext() -> None:
 
 # --- scenario -> SITL and daemon configs -------------------------------------------------
 
-HEAD_ON = REPO / "configs" / "sitl" / "head_on.yaml"
+HEAD_ON = REPO / "configs" / "scenarios" / "sitl" / "head_on.yaml"
 
 
 def test_sitl_homes_are_the_configs_sitl_homes_facing_the_route() -> None:
@@ -147,7 +147,7 @@ def test_sitl_homes_are_the_configs_sitl_homes_facing_the_route() -> None:
 
 @pytest.mark.parametrize("preset", ["safe", "off"])
 def test_daemon_configs_validate_under_sitl_and_keep_the_scenario(preset: str, tmp_path: Path) -> None:
-    scen = sf.scenario_for(scenario_mod.load(REPO / "configs" / "sitl" / "overtake_noncoop.yaml"), preset)
+    scen = sf.scenario_for(scenario_mod.load(REPO / "configs" / "scenarios" / "sitl" / "overtake_noncoop.yaml"), preset)
     for inst, v in enumerate(scen.vehicles):
         raw = sf.daemon_config(scen, v, 2e9, 47999, None, tmp_path / "logs")
         cfg = config_mod.from_dict(raw, "<t>", (*cli.sitl_overrides(inst), f"vehicle.id={v.id}"))
