@@ -65,6 +65,8 @@ SUPPORTED_FIELDS = frozenset({
     "evade_noncoop", "yield_radius_m",
 })
 KIND_CODES = {"beacon": 0, "noncoop": 1, "adsb": 2}
+OWN_ROWS = ("n", "e", "d", "vn", "ve", "vd", "speed")  # the daemon's OwnState, and its speed
+_BCN_OWN_ROWS = [0, 1, 2, 3, 4, 6]  # what a beacon carries: n, e, d, vn, ve, speed
 
 
 class UnsupportedParams(ValueError):
@@ -98,6 +100,17 @@ def _dl_mul(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 _NUMPY_HYPOT_FROM = 1024  # below this many elements math.hypot in a loop is faster (measured)
 
 
+def _dl_square(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """_dl_mul(x, x) with one split: xh*xl + xl*xh is 2*(xh*xl) exactly."""
+    t = x * 134217729.0
+    xh = t - (t - x)
+    xl = x - xh
+    p = xh * xh
+    q = 2.0 * (xh * xl)
+    z = p + q
+    return z, p - z + q + xl * xl
+
+
 def hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``math.hypot(x, y)`` elementwise, the same bits (CPython 3.11's vector_norm).
 
@@ -122,7 +135,7 @@ def _vector_norm(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     f2 = 0.0
     for v in (x, y):
         v = v * scale
-        ph, pl = _dl_mul(v, v)
+        ph, pl = _dl_square(v)
         sh = csum + ph
         f2 = f2 + ((csum - sh) + ph)
         csum = sh
@@ -134,18 +147,35 @@ def _vector_norm(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     f1 = f1 + pl
     h = h + (sh - 1.0 + (f1 + f2)) / (2.0 * h)
     out = h / scale
-    # Zeros, subnormals, inf and NaN take other branches of vector_norm: math.hypot itself.
-    odd = ~((mx >= 1e-290) & (mx <= 1e290))
+    out[mx == 0.0] = 0.0  # vector_norm returns max
+    # Subnormals, inf and NaN take other branches of vector_norm: math.hypot itself.
+    odd = ~((mx >= 1e-290) & (mx <= 1e290)) & (mx != 0.0)
     if odd.any():
         out[odd] = [math.hypot(a, b) for a, b in zip(x[odd].tolist(), y[odd].tolist())]
     return out
 
 
+def _hypot_above(x: np.ndarray, y: np.ndarray, bound) -> tuple[np.ndarray, np.ndarray]:
+    """Where ``not hypot(x, y) <= bound``, and hypot there (1.0 elsewhere).
+
+    The exact hypot is only computed where ``x*x + y*y`` (within a few ulps of the square)
+    does not settle the comparison by a wide margin: most vectors are well inside their limit."""
+    q = x * x + y * y
+    bound = np.broadcast_to(bound, q.shape)
+    maybe = np.flatnonzero(~(q <= bound * bound * (1.0 - 1e-9)))
+    norm = np.ones(q.shape)
+    above = np.zeros(q.shape, dtype=bool)
+    if len(maybe):
+        h = hypot(x[maybe], y[maybe])
+        norm[maybe] = h
+        above[maybe] = ~(h <= bound[maybe])
+    return above, norm
+
+
 def _limit(vn: np.ndarray, ve: np.ndarray, max_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """apf.limit, elementwise: scaled to ``max_norm`` where longer; and where it clipped."""
-    norm = hypot(vn, ve)
-    clip = ~(norm <= max_norm)
-    scale = max_norm / np.where(clip, norm, 1.0)
+    clip, norm = _hypot_above(vn, ve, max_norm)
+    scale = max_norm / norm
     return np.where(clip, vn * scale, vn), np.where(clip, ve * scale, ve), clip
 
 
@@ -157,34 +187,44 @@ def _pmax0(x: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # The controller, vectorised
 
-class Params(NamedTuple):
-    """One array per ApfParams field (one entry per vehicle), plus constants derived with math."""
+class Params:
+    """The controller parameters of many vehicles: one row per ApfParams field (one column per
+    vehicle), plus constants derived through :mod:`math` (cos of the tie-break angles). Two
+    matrices (floats, flags), so that selecting vehicles is two numpy calls."""
 
-    arrays: dict[str, np.ndarray]
-    cos_front: np.ndarray  # cos(radians(tie_break_front_deg))
-    rot_right: tuple[np.ndarray, np.ndarray]  # cos, sin of -radians(tie_break_angle_deg) (side +1)
-    rot_left: tuple[np.ndarray, np.ndarray]  # cos, sin of +radians(tie_break_angle_deg) (side -1)
+    __slots__ = ("floats", "flags", "_row")
+    DERIVED = ("cos_front", "right_cos", "right_sin", "left_cos", "left_sin")
+
+    def __init__(self, floats: np.ndarray, flags: np.ndarray, rows: dict[str, tuple[bool, int]]) -> None:
+        self.floats, self.flags, self._row = floats, flags, rows
 
     @staticmethod
     def of(params: Sequence[ApfParams]) -> "Params":
         check_params()
-        arrays = {}
+        fl, fg, rows = [], [], {}
         for f in dataclasses.fields(ApfParams):
             if f.name == "preset":
                 continue
-            arrays[f.name] = np.array([getattr(p, f.name) for p in params],
-                                      dtype=bool if f.type in ("bool", bool) else float)
-        front = np.array([math.cos(math.radians(p.tie_break_front_deg)) for p in params])
-        right = [-1 * math.radians(p.tie_break_angle_deg) for p in params]
-        left = [1 * math.radians(p.tie_break_angle_deg) for p in params]
-        return Params(arrays, front,
-                      (np.array([math.cos(a) for a in right]), np.array([math.sin(a) for a in right])),
-                      (np.array([math.cos(a) for a in left]), np.array([math.sin(a) for a in left])))
+            flag = f.type in ("bool", bool)
+            (fg if flag else fl).append([getattr(p, f.name) for p in params])
+            rows[f.name] = (flag, len(fg if flag else fl) - 1)
+        right = [-1 * math.radians(p.tie_break_angle_deg) for p in params]  # side +1 (apf._tie_break)
+        left = [1 * math.radians(p.tie_break_angle_deg) for p in params]  # side -1
+        for name, values in zip(Params.DERIVED, (
+                [math.cos(math.radians(p.tie_break_front_deg)) for p in params],
+                [math.cos(x) for x in right], [math.sin(x) for x in right],
+                [math.cos(x) for x in left], [math.sin(x) for x in left])):
+            fl.append(values)
+            rows[name] = (False, len(fl) - 1)
+        return Params(np.array(fl, dtype=float).reshape(len(fl), len(params)),
+                      np.array(fg, dtype=bool).reshape(len(fg), len(params)), rows)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        flag, i = self._row[name]
+        return self.flags[i] if flag else self.floats[i]
 
     def take(self, idx: np.ndarray) -> "Params":
-        return Params({k: v[idx] for k, v in self.arrays.items()}, self.cos_front[idx],
-                      (self.rot_right[0][idx], self.rot_right[1][idx]),
-                      (self.rot_left[0][idx], self.rot_left[1][idx]))
+        return Params(self.floats[:, idx], self.flags[:, idx], self._row)
 
 
 class Pairs(NamedTuple):
@@ -253,7 +293,7 @@ def step_batch(t_s: np.ndarray, own: Own, own_id: np.ndarray, progress: np.ndarr
 
 
 def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_cmd_e, nb) -> StepOut:
-    A = P.arrays
+    A = P
     nv = len(own.north_m)
     rows = np.arange(nv)
     on, oe, od, ovn, ove = own
@@ -286,7 +326,8 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     att_n = np.where(ok, to_n / tdist * speed, 0.0)
     att_e = np.where(ok, to_e / tdist * speed, 0.0)
     o = nb.owner
-    vert_m = A["vertical_margin_m"][o]
+    Q = P.take(o)  # the owner's parameters, per pair
+    vert_m = Q["vertical_margin_m"]
     vertical = (vert_m > 0.0) & (np.abs(nb.down_m - od[o]) > vert_m)
     # apf.target_occupied (safe, feature 8): wait while a neighbour with priority holds the target
     yield_r = A["yield_radius_m"]
@@ -306,35 +347,35 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     # --- eq. 2 and 3, per (vehicle, neighbour)
     now = t_s[o]
     nvn, nve = nb.vn, nb.ve
-    lead = np.minimum(nb.age_s, A["max_predict_s"][o])
+    lead = np.minimum(nb.age_s, Q["max_predict_s"])
     lead = _pmax0(lead)
-    predict = A["predict"][o]
+    predict = Q["predict"]
     rel_n = on[o] - np.where(predict, nb.north_m + nvn * lead, nb.north_m)
     rel_e = oe[o] - np.where(predict, nb.east_m + nve * lead, nb.east_m)
     d_true = hypot(rel_n, rel_e)
     adsb = nb.kind == 2
-    gps_m = A["gps_margin_m"][o]
-    d = d_true - np.where(adsb, gps_m + A["adsb_margin_m"][o], gps_m)
+    gps_m = Q["gps_margin_m"]
+    d = d_true - np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
     d = np.where(d < COINCIDENT_M, COINCIDENT_M, d)
     r = hypot(nvn, nve)
     apart = d_true > COINCIDENT_M
     closing = np.where(apart, ((nvn - ovn[o]) * rel_n + (nve - ove[o]) * rel_e) / d_true, 0.0)
-    r = np.where(A["closing_gate"][o] & (closing > r), closing, r)
-    caution_r = A["stale_caution_radius_m"][o]
-    caution_pair = ~vertical & (caution_r > 0.0) & (nb.age_s > A["stale_after_s"][o]) & (d < caution_r)
-    ttr_b = A["time_to_react"][o]
-    ttr_a = A["adsb_time_to_react"][o]
+    r = np.where(Q["closing_gate"] & (closing > r), closing, r)
+    caution_r = Q["stale_caution_radius_m"]
+    caution_pair = ~vertical & (caution_r > 0.0) & (nb.age_s > Q["stale_after_s"]) & (d < caution_r)
+    ttr_b = Q["time_to_react"]
+    ttr_a = Q["adsb_time_to_react"]
     gate_m = np.where(adsb, np.where(ttr_a > 0, ttr_a, ttr_b), ttr_b) * r
-    min_r = A["min_radius_m"][o]
-    hold_s = A["gate_hold_s"][o]
+    min_r = Q["min_radius_m"]
+    hold_s = Q["gate_hold_s"]
     by_min = d < min_r
     by_ttr = ~by_min & (d < gate_m)
     by_hold = ~by_min & ~by_ttr & (hold_s > 0.0) & (now - nb.gated_at < hold_s)
     gin = ~vertical & (by_min | by_ttr | by_hold)
-    alpha = A["alpha"][o]
-    vm = v_max[o]
+    alpha = Q["alpha"]
+    vm = Q["v_max"]
     mag = np.where(d * alpha * REPULSION_CEILING_M_S <= vm, REPULSION_CEILING_M_S, vm / (alpha * d))
-    fade = A["gate_fade_m"][o]
+    fade = Q["gate_fade_m"]
     depth = np.where(min_r > gate_m, min_r, gate_m) - d
     mag = np.where((fade > 0.0) & (depth < fade), mag * np.where(depth > 0.0, depth / fade, 0.0), mag)
     dir_n = rel_n / d_true
@@ -347,8 +388,8 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
 
     # --- tie-break (safe, feature 1) with its side hysteresis
     has_side, side, since = nb.has_side.copy(), nb.side.copy(), nb.side_since.copy()
-    ev = gin & A["evade_noncoop"][o] & (nb.kind != 0)
-    tb = gin & A["tie_break"][o] & ~ev
+    ev = gin & Q["evade_noncoop"] & (nb.kind != 0)
+    tb = gin & Q["tie_break"] & ~ev
     if ev.any():  # apf._evade (safe, feature 7): square to the relative velocity, the wider side
         k = np.flatnonzero(ev)
         ok_ = o[k]
@@ -397,7 +438,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         c1 = np.where(use_t, te_, ove[ok_])
         cnorm = hypot(c0, c1)
         cos_b = (c0 * -dir_n[k] + c1 * -dir_e[k]) / cnorm
-        ahead = (cnorm > COINCIDENT_M) & (cos_b > P.cos_front[ok_])
+        ahead = (cnorm > COINCIDENT_M) & (cos_b > P["cos_front"][ok_])
         vr0 = ovn[ok_] - nvn[k]
         vr1 = ove[ok_] - nve[k]
         vr2 = vr0 * vr0 + vr1 * vr1
@@ -413,8 +454,8 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         since[k] = np.where(held, since[k], now[k])
         has_side[k] = True
         s = side[k]
-        c = np.where(s > 0, P.rot_right[0][ok_], P.rot_left[0][ok_])
-        sn = np.where(s > 0, P.rot_right[1][ok_], P.rot_left[1][ok_])
+        c = np.where(s > 0, P["right_cos"][ok_], P["left_cos"][ok_])
+        sn = np.where(s > 0, P["right_sin"][ok_], P["left_sin"][ok_])
         d0_, d1_ = dir_n[k], dir_e[k]
         turn = s != 0
         dir_n[k] = np.where(turn, d0_ * c - d1_ * sn, d0_)
@@ -519,11 +560,10 @@ class _Fleet:
             self.info.append({"cutoff": cut_on, "delivery_radius_m": deliver_r, "limit_s": float(self.limit_s[g])})
         self.vehicles = vehicles
         cuts = [v.cutoff if v is not None else None for v in vehicles]
+        self.cut_m = np.array([[getattr(c, a) if c is not None else 0.0 for c in cuts]
+                               for a in ("base_m", "ttr_s", "margin_m", "predict_s")]).reshape(4, V)
         self.cut_enabled = np.array([c is not None and c.enabled for c in cuts], dtype=bool)
         self.cut_closing = np.array([c is not None and c.closing for c in cuts], dtype=bool)
-        for name in ("base", "ttr", "margin", "predict"):
-            attr = {"base": "base_m", "ttr": "ttr_s", "margin": "margin_m", "predict": "predict_s"}[name]
-            setattr(self, "cut_" + name, np.array([getattr(c, attr) if c is not None else 0.0 for c in cuts]))
         present = np.array([v is not None for v in vehicles])
         self.present = present
         self.group = np.repeat(np.arange(g_n), size)
@@ -551,13 +591,18 @@ class _Fleet:
         for name in ("guided_velocity", "landed", "armed"):
             setattr(self, name, col(lambda v, n=name: getattr(v.state, n), bool, True if name == "landed" else False))
         self.mode = col(lambda v: v.state.mode, np.int64, int(Mode.GUIDED))
+        self.spc_n = np.zeros(V)  # the setpoint as model.step flies it (clipped to WPNAV_SPEED)
+        self.spc_e = np.zeros(V)
+        if any(v is not None and v.state.guided_velocity for v in vehicles):
+            raise RuntimeError("the batch engine starts from a hover without a velocity setpoint")
         if any(v is not None and (v.state.taking_off or v.state.mode != Mode.GUIDED) for v in vehicles):
             raise RuntimeError("the batch engine starts from the fast engine's airborne GUIDED hover")
         self.alive = present.copy()
         self.landing = np.zeros(V, dtype=bool)
         self.t_landed = np.full(V, np.nan)
         # Telemetry (the daemon's OwnState) and the beacon contents.
-        self.own = {k: np.zeros(V) for k in ("n", "e", "d", "vn", "ve", "vd", "speed")}
+        self.own_m = np.zeros((7, V))  # rows: OWN_ROWS (one gather selects a vehicle's telemetry)
+        self.own = {k: self.own_m[i] for i, k in enumerate(OWN_ROWS)}
         self.seq = np.zeros(V, dtype=np.int64)
         # Controller: parameters, mission, memory.
         pad = ApfParams()
@@ -593,7 +638,7 @@ class _Fleet:
         # Beacons sent, by sender and sequence number (a ring long enough for any held entry).
         delay_max = max(float(d) for d in self.delay_steps) / fast.PHYSICS_HZ + fast.REORDER_DELAY_S[1]
         self.ring = int(2 ** math.ceil(math.log2((fast.NEIGHBOR_TIMEOUT_S + delay_max + 1.0) * fast.BEACON_HZ + 4)))
-        self.bcn = {k: np.zeros((V, self.ring)) for k in ("n", "e", "d", "vn", "ve", "speed")}
+        self.bcn = np.zeros((V, self.ring, 6))  # (sender, seq % ring, BCN_FIELDS)
 
 
 def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | None = None,
@@ -629,6 +674,8 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
     counters = [defaultdict(int) for _ in range(G)]
     cnt = {k: np.zeros(G, dtype=np.int64) for k in ("beacons_sent", "deliveries", "lost", "duplicated", "reordered",
                                                      "ticks", "neighbors_passed", "neighbors_cut")}
+    cnt_v = {k: np.zeros(V, dtype=np.int64) for k in ("beacons_sent", "deliveries", "ticks", "neighbors_passed",
+                                                       "neighbors_cut")}  # per vehicle, summed per run at the end
     flying = F.present & ~F.hover
     remaining = np.bincount(F.group[flying], minlength=G)
     running = np.ones(G, dtype=bool)  # the group's loop still runs
@@ -656,10 +703,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
         nonlocal ctr
         F.seq[senders] += 1
         slot = F.seq[senders] % F.ring
-        for key in ("n", "e", "d", "vn", "ve", "speed"):
-            F.bcn[key][senders, slot] = F.own[key][senders]
+        F.bcn[senders, slot] = F.own_m[_BCN_OWN_ROWS][:, senders].T
         g = F.group[senders]
-        np.add.at(cnt["beacons_sent"], g, 1)
+        cnt_v["beacons_sent"][senders] += 1
         # every (sender, receiver) of the same group, in the scalar engine's order
         rcv = (g * size)[:, None] + np.arange(size)[None, :]
         s_ = np.broadcast_to(senders[:, None], rcv.shape)
@@ -724,7 +770,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
         r, col, seq, order = r[live], col[live], seq[live], order[live]
         if not len(r):
             return
-        np.add.at(cnt["deliveries"], F.group[r], 1)
+        cnt_v["deliveries"] += np.bincount(r, minlength=V)
         # The common case: per (receiver, sender) the highest sequence number offered wins.
         flat = r * size + col
         srt = np.lexsort((order, -seq, flat))  # per entry: highest seq first, then earliest offer
@@ -789,46 +835,49 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
             flat = veh * size + cj
             snd = F.col_vehicle[F.group[veh], cj]
             slot = F.held_seq.ravel()[flat] % F.ring
-            bn, be = F.bcn["n"][snd, slot], F.bcn["e"][snd, slot]
-            bvn, bve, bsp = F.bcn["vn"][snd, slot], F.bcn["ve"][snd, slot], F.bcn["speed"][snd, slot]
+            B = F.bcn[snd, slot].T  # BCN_FIELDS rows, one column per pair
+            bn, be, _, bvn, bve, bsp = B
             keep = np.ones(len(flat), dtype=bool)
             cut_enabled = F.cut_enabled[veh]
             if len(flat) and cut_enabled.any():
-                closing, base, ttr = F.cut_closing[veh], F.cut_base[veh], F.cut_ttr[veh]
-                margin, pred = F.cut_margin[veh], F.cut_predict[veh]
-                rr = bsp.copy()
-                rel = hypot(bvn - own["vn"][veh], bve - own["ve"][veh])
+                base, ttr, margin, pred = F.cut_m[:, veh]
+                closing = F.cut_closing[veh]
+                O = F.own_m[:, veh]
+                rr = bsp
+                rel = hypot(bvn - O[3], bve - O[4])
                 rr = np.where(closing & (rel > rr), rel, rr)
-                s_own = own["speed"][veh]
+                s_own = O[6]
                 rr = np.where(closing & (s_own > rr), s_own, rr)
                 reach = ttr * rr
                 reach = np.where(reach < base, base, reach)
                 reach = reach + (margin + pred * bsp)
-                dn = bn - own["n"][veh]
-                de = be - own["e"][veh]
+                dn = bn - O[0]
+                de = be - O[1]
                 mem_keep = F.has_side.ravel()[flat] | (F.gated_at.ravel()[flat] > -np.inf)
                 any_mem = (F.has_side[rows].any(axis=1) | (F.gated_at[rows] > -np.inf).any(axis=1))[ri]
                 far = dn * dn + de * de >= reach * reach
                 keep = ~(cut_enabled & far & ~(any_mem & mem_keep))
-            np.add.at(cnt["neighbors_cut"], F.group[veh[~keep]], 1)
-            pairs_o, pflat, snd, slot = owner[keep], flat[keep], snd[keep], slot[keep]
-            veh_k = veh[keep]
+            n_cut = len(keep) - int(np.count_nonzero(keep))
+            if n_cut:
+                cnt_v["neighbors_cut"] += np.bincount(veh[~keep], minlength=V)
+                pairs_o, pflat, snd, B, veh = owner[keep], flat[keep], snd[keep], B[:, keep], veh[keep]
+            else:
+                pairs_o, pflat = owner, flat
             rx = F.rx_s.ravel()[pflat]
-            nb = Pairs(pairs_o, F.id[snd], F.bcn["n"][snd, slot], F.bcn["e"][snd, slot], F.bcn["d"][snd, slot],
-                       F.bcn["vn"][snd, slot], F.bcn["ve"][snd, slot], _pmax0(t - rx),
-                       np.where(F.noncoop[snd], 1, 0), F.has_side.ravel()[pflat], F.side.ravel()[pflat],
+            nb = Pairs(pairs_o, F.id[snd], B[0], B[1], B[2], B[3], B[4], _pmax0(t - rx),
+                       F.noncoop[snd].astype(np.int64), F.has_side.ravel()[pflat], F.side.ravel()[pflat],
                        F.side_since.ravel()[pflat], F.gated_at.ravel()[pflat])
-            np.add.at(cnt["neighbors_passed"], F.group[veh_k], 1)
+            cnt_v["neighbors_passed"] += np.bincount(veh, minlength=V)
         else:
             nb = Pairs(*([np.zeros(0, dtype=np.int64)] * 2 + [np.zeros(0)] * 6 + [np.zeros(0, dtype=np.int64)]
                          + [np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int8), np.zeros(0), np.zeros(0)]))
-        out = step_batch(np.full(nt, t), Own(own["n"][tick], own["e"][tick], own["d"][tick], own["vn"][tick],
-                                             own["ve"][tick]),
+        O = F.own_m[:5, tick]
+        out = step_batch(np.full(nt, t), Own(O[0], O[1], O[2], O[3], O[4]),
                          F.id[tick], F.progress[tick],
                          Mission(F.plan.north_m[tick], F.plan.east_m[tick], F.plan.down_m[tick], F.plan.count[tick],
                                  F.plan.arrival_radius_m[tick]),
                          F.P.take(tick), F.last_t[tick], F.last_cn[tick], F.last_ce[tick], nb)
-        np.add.at(cnt["ticks"], F.group[tick], 1)
+        cnt_v["ticks"][tick] += 1
         # the new memory: rows of the ticking vehicles are replaced by what the tick kept
         F.has_side[tick] = False
         F.gated_at[tick] = -np.inf
@@ -843,6 +892,10 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
         finite = np.isfinite(out.cmd_n) & np.isfinite(out.cmd_e) & np.isfinite(out.cmd_d)
         sp = tick[finite]
         F.sp_vn_m_s[sp], F.sp_ve_m_s[sp], F.sp_vd_m_s[sp] = out.cmd_n[finite], out.cmd_e[finite], out.cmd_d[finite]
+        cn, ce = out.cmd_n[finite], out.cmd_e[finite]
+        over, speed = _hypot_above(cn, ce, vp.WPNAV_SPEED_M_S)  # model.step's clip (its `> vmax`)
+        F.spc_n[sp] = np.where(over, cn * vp.WPNAV_SPEED_M_S / speed, cn)
+        F.spc_e[sp] = np.where(over, ce * vp.WPNAV_SPEED_M_S / speed, ce)
         F.sp_age_s[sp] = 0.0
         F.guided_velocity[sp] = ~F.landed[sp]
         # mission done: LAND (model.set_mode)
@@ -853,59 +906,56 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
         F.target_down_m[done] = F.down_m[done]
         F.landing[done] = True
 
-    def physics(sel: np.ndarray, t_next: float) -> np.ndarray:
-        """model.step for the selected (airborne, GUIDED or LAND) vehicles; returns those that
-        touched down in LAND (disarmed)."""
-        down = F.down_m[sel]
-        vn0, ve0, vd0 = F.vn_m_s[sel], F.ve_m_s[sel], F.vd_m_s[sel]
-        sp_age = F.sp_age_s[sel] + DT
-        guided = F.mode[sel] == int(Mode.GUIDED)
-        land = F.mode[sel] == int(Mode.LAND)
-        gv = guided & F.guided_velocity[sel]
+    def physics(sel: np.ndarray) -> np.ndarray:
+        """model.step for the vehicles where ``sel`` (a mask; airborne, GUIDED or LAND); returns
+        those that touched down in LAND (disarmed). Computed over every vehicle and written
+        where ``sel``: cheaper than gathering and scattering a subset."""
+        down = F.down_m
+        vn0, ve0, vd0 = F.vn_m_s, F.ve_m_s, F.vd_m_s
+        sp_age = F.sp_age_s + DT
+        land = F.mode == int(Mode.LAND)
+        gv = (F.mode == int(Mode.GUIDED)) & F.guided_velocity
         fly = gv & (sp_age <= vp.GUID_TIMEOUT)
         dropped = gv & ~fly
-        tn = np.where(fly, F.sp_vn_m_s[sel], 0.0)
-        te = np.where(fly, F.sp_ve_m_s[sel], 0.0)
-        target_down = np.where(fly | dropped | land, down, F.target_down_m[sel])
-        F.guided_velocity[sel] = F.guided_velocity[sel] & ~dropped
-        vd_t = np.where(land, np.where(-down > vp.LAND_ALT_LOW_M, land_high, vp.LAND_SPEED_M_S), F.sp_vd_m_s[sel])
+        # the setpoint clipped to WPNAV_SPEED (computed when it was set: the same every step)
+        tn = np.where(fly, F.spc_n, 0.0)
+        te = np.where(fly, F.spc_e, 0.0)
+        target_down = np.where(fly | dropped | land, down, F.target_down_m)
+        vd_t = np.where(land, np.where(-down > vp.LAND_ALT_LOW_M, land_high, vp.LAND_SPEED_M_S), F.sp_vd_m_s)
         speed_dn = np.where(land, np.maximum(vp.WPNAV_SPEED_DN_M_S, vd_t), vp.WPNAV_SPEED_DN_M_S)
         accel_h = vp.WPNAV_ACCEL_M_S2
         vmax = vp.WPNAV_SPEED_M_S
-        t_speed = hypot(tn, te)
-        over = t_speed > vmax
-        tn = np.where(over, tn * vmax / t_speed, tn)
-        te = np.where(over, te * vmax / t_speed, te)
         an = (tn - vn0) * gain
         ae = (te - ve0) * gain
-        a = hypot(an, ae)
-        over = a > accel_h
+        over, a = _hypot_above(an, ae, accel_h)
         an = np.where(over, an * accel_h / a, an)
         ae = np.where(over, ae * accel_h / a, ae)
         vn = vn0 + an * DT
         ve = ve0 + ae * DT
-        vd_t = np.where(fly | land, vd_t, _sqrt_controller(target_down - down, vp.PSC_POSZ_P, vp.WPNAV_ACCEL_Z_M_S2))
+        hold = sel & ~(fly | land)
+        if hold.any():  # hovering vehicles hold their altitude (ArduPilot's sqrt controller)
+            vd_t[hold] = _sqrt_controller(target_down[hold] - down[hold], vp.PSC_POSZ_P, vp.WPNAV_ACCEL_Z_M_S2)
         vd_t = np.where(vd_t < -vp.PILOT_SPEED_UP_M_S, -vp.PILOT_SPEED_UP_M_S, np.where(vd_t > speed_dn, speed_dn, vd_t))
         az = (vd_t - vd0) * z_gain / DT
         az = np.where(az > vp.WPNAV_ACCEL_Z_M_S2, vp.WPNAV_ACCEL_Z_M_S2, np.where(az < -vp.WPNAV_ACCEL_Z_M_S2, -vp.WPNAV_ACCEL_Z_M_S2, az))
         vd = vd0 + az * DT
-        north = F.north_m[sel] + 0.5 * (vn0 + vn) * DT
-        east = F.east_m[sel] + 0.5 * (ve0 + ve) * DT
+        north = F.north_m + 0.5 * (vn0 + vn) * DT
+        east = F.east_m + 0.5 * (ve0 + ve) * DT
         down = down + 0.5 * (vd0 + vd) * DT
-        touch = (down >= 0.0) & (vd >= 0.0)
-        F.north_m[sel], F.east_m[sel] = north, east
-        F.down_m[sel] = np.where(touch, 0.0, down)
-        F.vn_m_s[sel] = np.where(touch, 0.0, vn)
-        F.ve_m_s[sel] = np.where(touch, 0.0, ve)
-        F.vd_m_s[sel] = np.where(touch, 0.0, vd)
-        F.sp_age_s[sel] = sp_age
-        F.target_down_m[sel] = np.where(touch, 0.0, target_down)
-        F.landed[sel] = touch
-        F.armed[sel] = F.armed[sel] & ~(touch & land)
-        F.guided_velocity[sel] = F.guided_velocity[sel] & ~touch
+        touch = sel & (down >= 0.0) & (vd >= 0.0)
         if touch.any() and not (touch <= land).all():
             raise RuntimeError("a vehicle touched down outside LAND: not a fast-engine run")
-        return sel[touch & land]
+        for dst, src in ((F.north_m, north), (F.east_m, east), (F.down_m, down), (F.vn_m_s, vn), (F.ve_m_s, ve),
+                         (F.vd_m_s, vd), (F.sp_age_s, sp_age), (F.target_down_m, target_down)):
+            np.copyto(dst, src, where=sel)
+        if touch.any():
+            for dst in (F.down_m, F.vn_m_s, F.ve_m_s, F.vd_m_s, F.target_down_m):
+                dst[touch] = 0.0
+            F.landed |= touch
+            F.armed &= ~(touch & land)
+            F.guided_velocity &= ~touch
+        F.guided_velocity &= ~(dropped & sel)
+        return np.flatnonzero(touch & land)
 
     def record(t: float, sel: np.ndarray, into: list) -> None:
         into.append((t, sel, (F.north_m[sel], F.east_m[sel], F.down_m[sel], F.vn_m_s[sel], F.ve_m_s[sel],
@@ -939,9 +989,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
             if len(tick):
                 control(tick, t)
         t_next = (k + 1) / fast.PHYSICS_HZ
-        moving = np.flatnonzero(live & ~F.landed)
-        if len(moving):
-            down = physics(moving, t_next)
+        moving = live & ~F.landed
+        if moving.any():
+            down = physics(moving)
             if len(down):
                 F.alive[down] = False
                 F.t_landed[down] = t_next
@@ -954,36 +1004,39 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
                 last_report = now
                 progress(f"  batch engine: t={t_next:.0f} s, {int(remaining.sum())} vehicles still flying in "
                          f"{int(running.sum())}/{G} runs, {t_next / (now - wall0):.1f}x real time")
+    for key, per_vehicle in cnt_v.items():
+        cnt[key] = np.bincount(F.group, weights=per_vehicle, minlength=G).astype(np.int64)
     return _results(F, scenarios, seeds, samples, landed_samples, end_t, cnt, counters,
                     (time.perf_counter() - wall0) / G)
 
 
 def _results(F: _Fleet, scenarios, seeds, samples, landed_samples, end_t, cnt, counters, wall_each) -> list[RunResult]:
-    # Samples in time order per vehicle: the 10 Hz records and the touchdown record merged.
+    # Every record, in time order (the 10 Hz samples and the touchdown samples merged), then
+    # split by vehicle: a stable sort keeps each vehicle's records in time order.
     allrec = sorted(samples + landed_samples, key=lambda x: x[0])
-    per: dict[int, list] = defaultdict(list)
-    for t, sel, cols in allrec:
-        for j, v in enumerate(sel.tolist()):
-            per[v].append((t, *(c[j] for c in cols)))
+    veh = np.concatenate([sel for _, sel, _ in allrec]) if allrec else np.zeros(0, dtype=np.int64)
+    t_s = np.concatenate([np.full(len(sel), t) for t, sel, _ in allrec]) if allrec else np.zeros(0)
+    cols = [np.concatenate([c[j] for _, _, c in allrec]) if allrec else np.zeros(0) for j in range(8)]
+    order = np.argsort(veh, kind="stable")
+    veh, t_s, cols = veh[order], t_s[order], [c[order] for c in cols]
+    bounds = np.searchsorted(veh, np.arange(len(F.id) + 1))
+    dtypes = ("d",) * 6 + ("b", "i")
+    np_types = {"d": np.float64, "b": np.int8, "i": np.intc}
     out = []
     for g, (scen, seed) in enumerate(zip(scenarios, seeds)):
         tracks = {}
         for i, spec in enumerate(scen.vehicles):
             v = g * F.size + i
-            veh = F.vehicles[v]
-            tr: Track = veh.track
-            rows = per.get(v, [])
-            if rows:
-                cols = list(zip(*rows))
-                tr.t_s.extend(cols[0])
-                for name, c in zip(("north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s"), cols[1:7]):
-                    getattr(tr, name).extend(float(x) for x in c)
-                tr.airborne.extend(int(x) for x in cols[7])
-                tr.wp_reached.extend(int(x) for x in cols[8])
+            tr: Track = F.vehicles[v].track
+            a, b = bounds[v], bounds[v + 1]
+            tr.t_s.frombytes(t_s[a:b].tobytes())
+            for name, c, code in zip(("north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "airborne",
+                                      "wp_reached"), cols, dtypes):
+                getattr(tr, name).frombytes(c[a:b].astype(np_types[code]).tobytes())
             if not math.isnan(F.t_landed[v]):
                 tr.t_landed_s = float(F.t_landed[v])
             tracks[spec.id] = tr
-        c = {k: int(a[g]) for k, a in cnt.items()}
+        c = {k: int(a_[g]) for k, a_ in cnt.items()}
         c.update(counters[g])
         info = {**F.info[g], "timed_out": bool(any(F.alive[g * F.size + i] for i, s in enumerate(scen.vehicles)
                                                     if not s.hover)),
