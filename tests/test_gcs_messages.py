@@ -7,6 +7,7 @@ from __future__ import annotations
 import pytest
 
 from apfd.core import adsb, statustext as st
+from apfd.core.apf import Diagnostics, NeighborTerm
 from apfd.core.beacon import Beacon
 from apfd.core.state import NeighborState, OwnState
 from apfd.core.supervisor import State
@@ -126,3 +127,76 @@ def test_adsb_schedule_bounds_each_vehicle_and_the_total():
     few = adsb.AdsbSchedule(per_vehicle_hz=1.0, total_hz=10.0)
     sent = [len(few.due(k * 0.1, [1, 2])) for k in range(30)]
     assert sum(sent) == 6  # two neighbours, once a second each, over 3 s
+
+
+# --- the shell's sender (apfd.shell.gcs), with a stand-in vehicle ---------------------------
+
+class _Vehicle:
+    def __init__(self, fail_texts: bool = False) -> None:
+        self.telemetry = type("T", (), {"connected": True})()
+        self.texts: list[tuple[int, str]] = []
+        self.mavlink: list[tuple[str, dict]] = []
+        self.fail_texts = fail_texts
+
+    async def send_status_text(self, severity: int, text: str) -> None:
+        if self.fail_texts:
+            raise RuntimeError("link down")
+        self.texts.append((severity, text))
+
+    async def send_mavlink(self, message: str, fields: dict) -> None:
+        self.mavlink.append((message, fields))
+
+
+def _reporter(vehicle, **cfg):
+    from apfd.config import GcsConfig
+    from apfd.shell.gcs import GcsReporter
+
+    clock = [0.0]
+    return GcsReporter(vehicle, GcsConfig(**cfg), clock=lambda: clock[0]), clock
+
+
+async def test_reporter_sends_texts_and_traffic_and_its_last_words():
+    v = _Vehicle()
+    rep, clock = _reporter(v)
+    rep.state_change("taking_off", "start")
+    rep.failsafe_reason = "hold failed"
+    rep.state_change("failsafe", "fault")
+    rep.state_change("stopped", "stop")  # said by close(), with the exit code
+    own = OwnState(0.0, 0.0, -10.0, 3.0, 0.0)
+    nb = NeighborState(5, 30.0, 0.0, -10.0, -3.0, 0.0)
+    diag = Diagnostics(0.0, (0.0, 0.0), (0.0, 0.0), (NeighborTerm(5, 30.0, True, (0.0, 0.0), "gate"),))
+    b = Beacon(5, 1, 1, 0, 39.4816, -0.3462, 40.0, (-3.0, 0.0, 0.0))
+    rep.tick(0.0, own, [nb], diag, [(b, 0.2)])
+    await rep.pump()
+    assert v.texts == [(2, "apfd: FAILSAFE, holding: hold failed"), (4, "apfd: avoiding 5 at 30m, closing 6.0m/s"),
+                       (6, "apfd: taking_off (start)")]
+    assert [(m, f["ICAO_address"], f["callsign"]) for m, f in v.mavlink] == [("ADSB_VEHICLE", 0xF10005, "APFD5")]
+    clock[0] = 0.5
+    await rep.pump()
+    assert len(v.mavlink) == 1  # 1 Hz per neighbour
+    v.telemetry.connected = False
+    rep.state_change("link_lost", "link_lost")
+    clock[0] = 1.2
+    await rep.pump()
+    assert len(v.texts) == 3 and len(v.mavlink) == 1  # nothing goes out without a link
+    v.telemetry.connected = True
+    await rep.close(0)
+    assert v.texts[-2:] == [(4, "apfd: link_lost (link_lost)"), (5, "apfd: stopped (exit 0)")]
+    assert rep.counters["statustext_sent"] == 5 and rep.counters["adsb_sent"] == 1
+
+
+async def test_reporter_counts_failures_and_obeys_the_switches():
+    v = _Vehicle(fail_texts=True)
+    rep, _ = _reporter(v, adsb_out=False)
+    rep.state_change("ready", "gps_ok")
+    rep.tick(0.0, OwnState(0.0, 0.0, 0.0), [], Diagnostics(0.0, (0.0, 0.0), (0.0, 0.0)),
+             [(Beacon(5, 1, 1, 0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0)), 0.0)])
+    await rep.pump()
+    assert rep.counters["statustext_errors"] == 1 and v.mavlink == []
+    quiet, _ = _reporter(_Vehicle(), statustext=False)
+    quiet.state_change("ready", "gps_ok")
+    await quiet.pump()
+    assert quiet.vehicle.texts == [] and quiet.outbox.pending() == 0
+    bare, _ = _reporter(object())  # a vehicle without these methods (a test stand-in): no crash
+    bare.state_change("ready", "gps_ok")
+    await bare.pump()

@@ -75,9 +75,9 @@ class GcsReporter:
             self._traffic_s = now_s
 
     # --- the sender task ---------------------------------------------------------------------
-    async def _send(self, what: str, call) -> bool:
+    async def _send(self, what: str, method: str, *args: Any) -> bool:
         try:
-            await asyncio.wait_for(call, SEND_TIMEOUT_S)
+            await asyncio.wait_for(getattr(self.vehicle, method)(*args), SEND_TIMEOUT_S)
             self.counters[f"{what}_sent"] += 1
             return True
         except asyncio.CancelledError:
@@ -91,20 +91,25 @@ class GcsReporter:
     async def pump(self) -> None:
         """Send what is due now (texts first: they are rarer and matter more)."""
         now_s = self.clock()
-        if not getattr(self.vehicle.telemetry, "connected", False):
+        if not getattr(getattr(self.vehicle, "telemetry", None), "connected", False):
             return  # queued texts wait (bounded); stale traffic is not worth sending later
         for m in self.outbox.due(now_s):
-            await self._send("statustext", self.vehicle.send_status_text(int(m.severity), m.text))
+            await self._send("statustext", "send_status_text", int(m.severity), m.text)
         if self.cfg.adsb_out and self._traffic:
             for sid in self.schedule.due(now_s, sorted(self._traffic)):
                 b, age_s = self._traffic[sid]
                 fields = adsb.beacon_adsb_fields(b, age_s + max(0.0, now_s - self._traffic_s))
-                await self._send("adsb", self.vehicle.send_mavlink("ADSB_VEHICLE", fields))
+                await self._send("adsb", "send_mavlink", "ADSB_VEHICLE", fields)
 
     async def run(self) -> None:
         while True:
             await asyncio.sleep(PUMP_S)
-            await self.pump()
+            try:
+                await self.pump()
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # the ground station's messages never take the daemon down
+                log.error("gcs_pump_failed", error=repr(exc))
 
     async def close(self, exit_code: int) -> None:
         """The last words (``apfd: stopped``), sent within ``FLUSH_TIMEOUT_S`` if the link is up."""
