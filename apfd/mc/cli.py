@@ -15,6 +15,7 @@ without Dask. Exit status: 0; 2 on bad input (model, options, an unreachable sch
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
 import math
@@ -24,7 +25,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 from apfd.config import ConfigError
 from apfd.core.presets import PRESETS
@@ -78,8 +79,11 @@ def _presets(text: str) -> list[str]:
     return names
 
 
-def plan_batches(jobs: list, batch: int) -> list[list]:
-    return [jobs[k:k + batch] for k in range(0, len(jobs), batch)]
+def plan_batches(jobs: Iterable, batch: int) -> Iterator[list]:
+    """Consecutive batches of ``batch`` jobs, made as they are taken."""
+    it = iter(jobs)
+    while chunk := list(itertools.islice(it, batch)):
+        yield chunk
 
 
 def _batch_size(requested: int | None, n_jobs: int, runs_per_job: float, workers: int) -> int:
@@ -142,7 +146,7 @@ def _hms(s: float) -> str:
 # --------------------------------------------------------------------------------------
 # Executors: in this process, or on Dask
 
-def _serial(model, seed: int, batches: list[list]) -> Iterator[list[dict]]:
+def _serial(model, seed: int, batches: Iterable[list]) -> Iterator[list[dict]]:
     for b in batches:
         yield run_batch(model, seed, b)
 
@@ -183,7 +187,7 @@ class _Dask:
             self.client = Client(self.cluster)
         self.n_workers = len(self.client.scheduler_info()["workers"])
 
-    def run(self, model, seed: int, batches: list[list]) -> Iterator[list[dict]]:
+    def run(self, model, seed: int, batches: Iterable[list]) -> Iterator[list[dict]]:
         from dask.distributed import as_completed
         window = 2 * self.n_workers + 2  # in flight: no worker waits for the next task; memory bounded
         pending = iter(batches)
@@ -238,12 +242,20 @@ def _main(args: argparse.Namespace) -> int:
     out = Path(args.out or f"out/mc/{model.name}-s{args.seed}")
     meta = RunMeta(model.raw, str(args.model), args.seed, presets, args.encounters)
     rf = open_results(out, meta, args.resume)
-    jobs = []
+    n_jobs = runs = 0
     for i in range(args.encounters):
-        todo = tuple(p for p in presets if p not in rf.done.get(i, ()))
-        if todo:
-            jobs.append((i, todo, rf.ref_times.get(i)))
-    skipped = args.encounters - len(jobs)
+        k = len(rf.todo(i, presets))
+        n_jobs += k > 0
+        runs += k
+
+    def jobs() -> Iterator[tuple[int, tuple[str, ...], list | None]]:
+        """(encounter, presets to fly, stored off reference), made as they are needed (memory)."""
+        for i in range(args.encounters):
+            todo = rf.todo(i, presets)
+            if todo:
+                yield i, todo, rf.ref_times.pop(i, None)
+
+    skipped = args.encounters - n_jobs
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     executor = None
     interrupted = False
@@ -258,14 +270,14 @@ def _main(args: argparse.Namespace) -> int:
             executor = _Dask(args.workers, args.scheduler)
             n_workers = executor.n_workers
         t_ready = time.monotonic()  # the cluster is up: from here on the encounters are flown
-        runs_per_job = sum(len(todo) for _, todo, _ in jobs) / len(jobs) if jobs else 1.0
-        batch = _batch_size(args.batch, len(jobs), runs_per_job, n_workers)
-        batches = plan_batches(jobs, batch)
+        batch = _batch_size(args.batch, n_jobs, runs / n_jobs if n_jobs else 1.0, n_workers)
+        batches = plan_batches(jobs(), batch)
+        n_batches = -(-n_jobs // batch)
         where = (f"scheduler {args.scheduler}" if args.scheduler else
                  "this process" if executor is None else "a local Dask cluster")
-        log(f"apfd-mc: {len(jobs)} encounters to fly ({skipped} already in {out / RESULTS}) x "
-            f"{','.join(presets)}; {len(batches)} tasks of {batch} on {n_workers} worker(s) ({where})")
-        bar = Progress(len(jobs), presets, args.quiet)
+        log(f"apfd-mc: {n_jobs} encounters to fly ({skipped} already in {out / RESULTS}) x "
+            f"{','.join(presets)}; {n_batches} tasks of {batch} on {n_workers} worker(s) ({where})")
+        bar = Progress(n_jobs, presets, args.quiet)
         stream = _serial(model, args.seed, batches) if executor is None else executor.run(model, args.seed, batches)
         for rows in stream:
             rf.append(rows)
@@ -285,7 +297,7 @@ def _main(args: argparse.Namespace) -> int:
     flying = time.monotonic() - t_ready
     store.append_run_record(out, {
         "started_utc": started, "ended_utc": _utc_now(), "status": "interrupted" if interrupted else "complete",
-        "presets": presets, "encounters": args.encounters, "to_fly": len(jobs), "flown_rows": rf.rows_written,
+        "presets": presets, "encounters": args.encounters, "to_fly": n_jobs, "flown_rows": rf.rows_written,
         "workers": n_workers, "scheduler": args.scheduler, "wall_s": round(wall, 2),
         "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2), "apfd_commit": _commit(),
         "load_average": list(os.getloadavg())})
@@ -294,14 +306,13 @@ def _main(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 130
     summary = stats.summarise(out / RESULTS, presets)
-    runs = sum(len(p) for _, p, _ in jobs)
     summary["run"] = {
         "model": str(args.model), "seed": args.seed, "presets": presets, "encounters_requested": args.encounters,
-        "flown_now": len(jobs), "runs_now": runs, "workers": n_workers, "wall_s": round(wall, 2),
+        "flown_now": n_jobs, "runs_now": runs, "workers": n_workers, "wall_s": round(wall, 2),
         "startup_s": round(wall - flying, 2), "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2),
         "encounter_runs_per_s": round(runs / flying, 3) if flying > 0 else None,
         "encounter_runs_per_busy_s": round(runs / busy_s, 3) if busy_s > 0 else None,
-        "worker_utilisation": round(busy_s / (n_workers * flying), 3) if flying > 0 and jobs else None,
+        "worker_utilisation": round(busy_s / (n_workers * flying), 3) if flying > 0 and n_jobs else None,
         "out": str(out),
     }
     print(format_summary(summary))

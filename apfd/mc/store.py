@@ -15,7 +15,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 from apfd.config import ConfigError
 
@@ -46,11 +46,28 @@ def _norm(doc: Any) -> str:
 
 @dataclass
 class ResultsFile:
+    """The open results file and which (encounter, preset) rows it holds: one byte per encounter
+    and preset (a million encounters cost megabytes, not a set per encounter)."""
+
     path: Path
-    done: dict[int, set[str]] = field(default_factory=dict)  # encounter -> presets with a row
-    ref_times: dict[int, list] = field(default_factory=dict)  # encounter -> its off row's ref_times_s
+    done: dict[str, bytearray] = field(default_factory=dict)  # preset -> flag per encounter index
+    ref_times: dict[int, list] = field(default_factory=dict)  # off rows' ref_times_s, where still needed
     rows_written: int = 0
     _fh: Any = None
+
+    def _mark(self, i: int, preset: str) -> None:
+        flags = self.done.setdefault(preset, bytearray())
+        if i >= len(flags):
+            flags.extend(bytes(i + 1 - len(flags)))
+        flags[i] = 1
+
+    def has(self, i: int, preset: str) -> bool:
+        flags = self.done.get(preset)
+        return flags is not None and i < len(flags) and flags[i] == 1
+
+    def todo(self, i: int, presets: Sequence[str]) -> tuple[str, ...]:
+        """The presets of ``presets`` that encounter ``i`` has no row for yet."""
+        return tuple(p for p in presets if not self.has(i, p))
 
     def append(self, rows: list[dict[str, Any]]) -> None:
         if not rows:
@@ -61,9 +78,7 @@ class ResultsFile:
         self._fh.flush()
         os.fsync(self._fh.fileno())
         for r in rows:
-            self.done.setdefault(r["i"], set()).add(r["preset"])
-            if "ref_times_s" in r:
-                self.ref_times[r["i"]] = r["ref_times_s"]
+            self._mark(r["i"], r["preset"])
 
     def close(self) -> None:
         if self._fh is not None:
@@ -106,8 +121,10 @@ def open_results(out_dir: Path, meta: RunMeta, resume: bool) -> ResultsFile:
     if resume and results.exists():
         _cut_partial_line(results)
         for r in read_rows(results):
-            rf.done.setdefault(r["i"], set()).add(r["preset"])
-            if "ref_times_s" in r:
+            rf._mark(r["i"], r["preset"])
+        # The off reference, only for encounters that a preset asked for now still lacks.
+        for r in read_rows(results):
+            if "ref_times_s" in r and r["i"] < meta.encounters and rf.todo(r["i"], meta.presets):
                 rf.ref_times[r["i"]] = r["ref_times_s"]
     presets = list(dict.fromkeys([*(old.presets if resume and old else []), *meta.presets]))
     encounters = max(meta.encounters, old.encounters if resume and old else 0)
