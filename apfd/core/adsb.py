@@ -62,9 +62,9 @@ def callsign_of(sender_id: int) -> str:
     return f"APFD{sender_id}"  # at most 9 characters: ADSB_VEHICLE.callsign is char[9]
 
 
-def heading_cdeg(vel_n_m_s: float, vel_e_m_s: float) -> int:
+def heading_cdeg(vn_m_s: float, ve_m_s: float) -> int:
     """Course over ground in centidegrees 0..35999 (clockwise from north)."""
-    return round(math.degrees(math.atan2(vel_e_m_s, vel_n_m_s)) * 100) % 36000
+    return round(math.degrees(math.atan2(ve_m_s, vn_m_s)) * 100) % 36000
 
 
 def adsb_fields(icao_address: int, callsign: str, lat_deg: float, lon_deg: float, alt_m: float,

@@ -88,6 +88,19 @@ def _write_json(doc: dict, target: str) -> None:
         Path(target).write_text(text, encoding="utf-8")
 
 
+def _outputs(args: argparse.Namespace, doc: dict, say: Callable[[str], None],
+             plot: Callable[[Path], list[Path]], write_csv: Callable[[Path], None]) -> None:
+    """--plot DIR, --csv FILE, --json FILE (the plots' paths go into the JSON)."""
+    if args.plot:
+        written = plot(Path(args.plot))
+        doc["plots"] = [str(p) for p in written]
+        say(f"plots: {', '.join(str(p) for p in written)}")
+    if args.csv:
+        write_csv(Path(args.csv))
+    if args.json:
+        _write_json(doc, args.json)
+
+
 def run_flightlogs(args: argparse.Namespace, paths: list[str]) -> int:
     runs = group_logs(paths)
     if not runs:
@@ -112,16 +125,8 @@ def run_flightlogs(args: argparse.Namespace, paths: list[str]) -> int:
         say(report.format_run(rep))
     doc = {"tool": "apfd-replay", "source": "flightlog", "set": list(args.set),
            "bit_exact": all(r.bit_exact for r in reps), "runs": [r.summary() for r in reps]}
-    if args.plot:
-        written = []
-        for rep in reps:
-            written += plots.plot_run(rep, Path(args.plot), plots.plot_prefix(rep, reps))
-        doc["plots"] = [str(p) for p in written]
-        say(f"plots: {', '.join(str(p) for p in written)}")
-    if args.csv:
-        report.write_flightlog_csv(reps, Path(args.csv))
-    if args.json:
-        _write_json(doc, args.json)
+    _outputs(args, doc, say, lambda d: [p for r in reps for p in plots.plot_run(r, d, plots.plot_prefix(r, reps))],
+             lambda path: report.write_flightlog_csv(reps, path))
     return EXIT_OK if doc["bit_exact"] else EXIT_DIVERGED
 
 
@@ -141,14 +146,7 @@ def run_tlogs(args: argparse.Namespace, paths: list[str]) -> int:
         bar.close()
     say = _say(args)
     say(report.format_tlog(doc))
-    if args.plot:
-        written = plots.plot_tlog(g, tracks, reps, Path(args.plot))
-        doc["plots"] = [str(p) for p in written]
-        say(f"plots: {', '.join(str(p) for p in written)}")
-    if args.csv:
-        report.write_tlog_csv(reps, Path(args.csv))
-    if args.json:
-        _write_json(doc, args.json)
+    _outputs(args, doc, say, lambda d: plots.plot_tlog(g, tracks, reps, d), lambda path: report.write_tlog_csv(reps, path))
     return EXIT_OK
 
 

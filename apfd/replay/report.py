@@ -103,9 +103,6 @@ def write_flightlog_csv(reps: Sequence[RunReplay], path: Path) -> None:
 
 
 def format_tlog(doc: dict[str, Any]) -> str:
-    def f(x: Any, nd: int = 2) -> str:
-        return "-" if x is None else f"{x:.{nd}f}"
-
     lines = [f"apfd-replay: {len(doc['vehicles'])} vehicles from {len(doc['files'])} tlog(s), start "
              f"{doc['start_utc']}; apfd preset {doc['params']['preset']}, target {doc['target']}"
              + (f", {' '.join(doc['set'])}" if doc["set"] else "")]
@@ -113,21 +110,21 @@ def format_tlog(doc: dict[str, Any]) -> str:
                  f"{'avoiding_s':>10} {'first_at_s':>10} {'max_cmd':>7}")
     for v in doc["vehicles"]:
         a = v["apfd"]
-        air = f"{f(v['airborne_from_s'], 0)}-{f(v['airborne_to_s'], 0)}"
-        lines.append(f"{v['sysid']:>5} {v['samples']:>7} {air:>14} {f(v['max_speed_m_s'], 1):>6} {a['ticks']:>6} "
-                     f"{f(a['avoiding_s'], 1):>10} {f(a['first_avoiding_t_s'], 1):>10} "
-                     f"{f(a['max_command_m_s'], 1):>7}")
+        air = f"{_f(v['airborne_from_s'], 0)}-{_f(v['airborne_to_s'], 0)}"
+        lines.append(f"{v['sysid']:>5} {v['samples']:>7} {air:>14} {_f(v['max_speed_m_s'], 1):>6} {a['ticks']:>6} "
+                     f"{_f(a['avoiding_s'], 1):>10} {_f(a['first_avoiding_t_s'], 1):>10} "
+                     f"{_f(a['max_command_m_s'], 1):>7}")
         for iv in a["avoiding_intervals"][:8]:
-            lines.append(f"      avoiding t+{f(iv['from_s'], 1)}-{f(iv['to_s'], 1)} s from {iv['neighbors']}, "
-                         f"closest {f(iv['closest_m'], 1)} m")
+            lines.append(f"      avoiding t+{_f(iv['from_s'], 1)}-{_f(iv['to_s'], 1)} s from {iv['neighbors']}, "
+                         f"closest {_f(iv['closest_m'], 1)} m")
         if len(a["avoiding_intervals"]) > 8:
             lines.append(f"      ... {len(a['avoiding_intervals']) - 8} more")
     lines.append("pairs (both airborne):")
     for p in doc["pairs"]:
         seen = f"  (as {p['seen_by']} reported {p['b']}: ADSB_VEHICLE)" if p.get("seen_by") is not None else ""
-        lines.append(f"  {p['a']:>3} - {p['b']:<3} min 3-D {f(p['min_distance_m'])} m at t+{f(p['t_min_s'], 1)} s, "
-                     f"horizontal {f(p['min_horizontal_m'])} m{seen}")
-    lines.append(f"min separation {f(doc['min_separation_m'])} m")
+        lines.append(f"  {p['a']:>3} - {p['b']:<3} min 3-D {_f(p['min_distance_m'])} m at t+{_f(p['t_min_s'], 1)} s, "
+                     f"horizontal {_f(p['min_horizontal_m'])} m{seen}")
+    lines.append(f"min separation {_f(doc['min_separation_m'])} m")
     return "\n".join(lines)
 
 
