@@ -86,9 +86,8 @@ def test_recording_is_a_tlog_that_replay_reads_with_the_same_separations(tmp_pat
             mon.datagram(bc.encode(beacon(sid, k + 1, n, 3.0 * (sid - 1), (v, 0, 0)), None), t, 1.7e9 + t)
         seen.append(mon.refresh(t).closest.horizontal_m)
     mon.recorder.close()
-    tracks = tlog.read([path])
-    assert sorted(tracks) == [1, 2] and all(len(tr) == 60 for tr in tracks.values())
-    tlog.build(tracks)
+    _, tracks = tlog.build(tlog.read([path]))
+    assert sorted(tracks) == [1, 2] and all(len(tr.t_s) == 60 for tr in tracks.values())
     g = tlog.grid(tracks, 5.0)
     (pair,) = tlog.pairs(g, float(g.t_s[0]))
     assert min(seen) == pytest.approx(3.0, abs=0.05)  # they pass 3 m apart at t = 6 s

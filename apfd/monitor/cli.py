@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import signal
 import socket
 import sys
@@ -79,7 +80,7 @@ def _settings(args: argparse.Namespace):
     if not 1 <= port <= 65535:
         raise InputError(f"--port {port}: expected 1..65535")
     for name, value in (("--separation-m", args.separation_m), ("--stale-s", args.stale_s)):
-        if not value > 0 or value != value or value == float("inf"):
+        if not (math.isfinite(value) and value > 0):
             raise InputError(f"{name} {value}: expected a number > 0")
     if args.duration_s is not None and not args.duration_s > 0:
         raise InputError(f"--duration-s {args.duration_s}: expected a number > 0")
@@ -103,6 +104,14 @@ def _settings(args: argparse.Namespace):
     except keys.KeyFileError as exc:
         raise InputError(str(exc).replace("beacon.key_file", "key file")) from None
     return port, address, interface, keyring
+
+
+def _stop_line(monitor: SwarmMonitor, recorder: Recorder | None, record: str | None) -> str:
+    c = monitor.counters()
+    closest = "-" if monitor.min_separation_m is None else f"{monitor.min_separation_m:.2f}"
+    pair = f" ({monitor.min_pair[0]}-{monitor.min_pair[1]})" if monitor.min_pair else ""
+    rec = f"; recorded {recorder.writer.frames} frames to {record}" if recorder else ""
+    return f"apfd-monitor: stopped; {c['datagrams']} datagrams, {c['table_accepted']} accepted; closest seen {closest} m{pair}{rec}"
 
 
 async def run(args: argparse.Namespace) -> int:
@@ -153,30 +162,17 @@ async def run(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
         t_end = None if args.duration_s is None else time.monotonic() + args.duration_s
-        last_plain = -1e9
-        n = 0
         while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
             now = time.monotonic()
             pic = monitor.refresh(now)
             if web is not None:
                 web.publish(monitor.state(pic))
-            n += 1
-            if args.plain or not sys.stdout.isatty():
-                if now - last_plain >= 1.0:
-                    last_plain = now
-                    view.show(pic, monitor.min_separation_m)
-            elif n % 2 == 0:
-                view.show(pic, monitor.min_separation_m)
+            view.show(now, pic, monitor.min_separation_m)
             try:
                 await asyncio.wait_for(stop.wait(), REFRESH_S)
             except asyncio.TimeoutError:
                 pass
-        counters = monitor.counters()
-        print(f"apfd-monitor: stopped; {counters['datagrams']} datagrams, {counters['table_accepted']} accepted; "
-              f"closest seen {monitor.min_separation_m if monitor.min_separation_m is None else round(monitor.min_separation_m, 2)} m"
-              + (f" ({monitor.min_pair[0]}-{monitor.min_pair[1]})" if monitor.min_pair else "")
-              + (f"; recorded {recorder.writer.frames} frames to {args.record}" if recorder else ""),
-              file=sys.stderr, flush=True)
+        print(_stop_line(monitor, recorder, args.record), file=sys.stderr, flush=True)
     finally:
         try:
             loop.remove_reader(sock.fileno())

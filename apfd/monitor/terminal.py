@@ -55,9 +55,14 @@ def renderable(pic: Picture, min_separation_m: float | None, source: str):
 
 
 class TerminalView:
+    RICH_PERIOD_S = 0.4  # redraws of the live table
+    PLAIN_PERIOD_S = 1.0  # lines of the plain view
+
     def __init__(self, stream: TextIO, rich_view: bool, source: str) -> None:
         self.stream = stream
         self.source = source
+        self.period_s = self.RICH_PERIOD_S if rich_view else self.PLAIN_PERIOD_S
+        self._last_s = -float("inf")
         self._live = None
         if rich_view:
             from rich.console import Console
@@ -66,7 +71,10 @@ class TerminalView:
             self._live = Live(console=Console(file=stream), auto_refresh=False, screen=False)
             self._live.start()
 
-    def show(self, pic: Picture, min_separation_m: float | None) -> None:
+    def show(self, now_s: float, pic: Picture, min_separation_m: float | None) -> None:
+        if now_s - self._last_s < self.period_s:
+            return
+        self._last_s = now_s
         if self._live is not None:
             self._live.update(renderable(pic, min_separation_m, self.source), refresh=True)
         else:
