@@ -262,7 +262,7 @@ def _main(args: argparse.Namespace) -> int:
     n_workers = 0
     started = _utc_now()
     t0 = t_ready = time.monotonic()
-    busy_s = 0.0
+    busy_s = cpu_s = 0.0
     try:
         if args.workers == 0:
             n_workers = 1
@@ -282,6 +282,7 @@ def _main(args: argparse.Namespace) -> int:
         for rows in stream:
             rf.append(rows)
             busy_s += sum(r["wall_s"] for r in rows)
+            cpu_s += sum(r["cpu_s"] for r in rows)
             bar.add(rows)
         bar.show(final=True)
     except KeyboardInterrupt:
@@ -293,13 +294,14 @@ def _main(args: argparse.Namespace) -> int:
                 executor.close()
             except Exception:  # noqa: BLE001 - shutting down after Ctrl-C: the rows are on disk already
                 pass
-    wall = time.monotonic() - t0
-    flying = time.monotonic() - t_ready
+    t_end = time.monotonic()
+    wall, flying = t_end - t0, t_end - t_ready
     store.append_run_record(out, {
         "started_utc": started, "ended_utc": _utc_now(), "status": "interrupted" if interrupted else "complete",
         "presets": presets, "encounters": args.encounters, "to_fly": n_jobs, "flown_rows": rf.rows_written,
         "workers": n_workers, "scheduler": args.scheduler, "wall_s": round(wall, 2),
-        "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2), "apfd_commit": _commit(),
+        "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2), "run_cpu_s": round(cpu_s, 2),
+        "apfd_commit": _commit(),
         "load_average": list(os.getloadavg())})
     if interrupted:
         print(f"\napfd-mc: interrupted; what finished is in {out / RESULTS}: continue with --resume",
@@ -311,7 +313,8 @@ def _main(args: argparse.Namespace) -> int:
         "flown_now": n_jobs, "runs_now": runs, "workers": n_workers, "wall_s": round(wall, 2),
         "startup_s": round(wall - flying, 2), "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2),
         "encounter_runs_per_s": round(runs / flying, 3) if flying > 0 else None,
-        "encounter_runs_per_busy_s": round(runs / busy_s, 3) if busy_s > 0 else None,
+        "run_cpu_s": round(cpu_s, 2),
+        "encounter_runs_per_core_s": round(runs / cpu_s, 3) if cpu_s > 0 else None,
         "worker_utilisation": round(busy_s / (n_workers * flying), 3) if flying > 0 and n_jobs else None,
         "out": str(out),
     }
@@ -364,7 +367,8 @@ def format_summary(s: dict[str, Any]) -> str:
     if r:
         lines.append(f"flown now: {r['flown_now']} encounters, {r['runs_now']} runs in {r['flying_wall_s']:.1f} s "
                      f"(+{r['startup_s']:.1f} s start-up) on {r['workers']} worker(s): "
-                     f"{_f(r['encounter_runs_per_s'], '.2f')} encounter-runs/s, workers busy "
+                     f"{_f(r['encounter_runs_per_s'], '.2f')} encounter-runs/s, "
+                     f"{_f(r['encounter_runs_per_core_s'], '.2f')} per CPU-second of the engine, workers busy "
                      f"{_f(r['worker_utilisation'], '.1%')}")
     return "\n".join(lines)
 

@@ -59,6 +59,7 @@ class Collected:
     worst: list[dict]  # rows of the worst preset, closest first
     deadlocked: list[dict]  # rows of the worst preset that deadlocked, largest excess first
     min_sep_off: dict[int, float] = field(default_factory=dict)  # for the worst ones: the unmitigated min sep
+    cpu_s: dict[str, list[float]] = field(default_factory=dict)  # preset -> [runs that recorded CPU, CPU s]
 
 
 def collect(path: Path, presets: Sequence[str], worst_preset: str, n_worst: int = 20,
@@ -68,6 +69,7 @@ def collect(path: Path, presets: Sequence[str], worst_preset: str, n_worst: int 
     excess = {p: array("d") for p in presets}
     closest: list[tuple[float, int, dict]] = []  # max-heap by -min_sep of the n_worst closest
     stuck: list[tuple[float, int, dict]] = []
+    cpu_s: dict[str, list[float]] = {}
     for r in read_rows(path):
         i, p = r["i"], r["preset"]
         if p not in excess or i >= len(complete) or not complete[i]:
@@ -79,6 +81,10 @@ def collect(path: Path, presets: Sequence[str], worst_preset: str, n_worst: int 
                 cell[0] += 1
                 cell[1] += bool(r["los"])
         excess[p].extend(x for x in r["excess_s"] if x is not None)
+        if r.get("cpu_s") is not None:
+            cpu = cpu_s.setdefault(p, [0, 0.0])
+            cpu[0] += 1
+            cpu[1] += r["cpu_s"]
         if p == worst_preset:
             slim = {k: v for k, v in r.items() if k != "ref_times_s"}
             sep = r["min_sep_m"] if r["min_sep_m"] is not None else math.inf
@@ -93,7 +99,8 @@ def collect(path: Path, presets: Sequence[str], worst_preset: str, n_worst: int 
     worst = [r for _, _, r in sorted(closest, key=lambda t: (-t[0], -t[1]))]
     deadlocked = [r for _, _, r in sorted(stuck, key=lambda t: (-t[0], -t[1]))]
     out = Collected(list(presets), sum(complete), bins,
-                    {p: np.frombuffer(a, dtype=np.float64).copy() for p, a in excess.items()}, worst, deadlocked)
+                    {p: np.frombuffer(a, dtype=np.float64).copy() for p, a in excess.items()}, worst, deadlocked,
+                    cpu_s=cpu_s)
     wanted = {r["i"] for r in worst + deadlocked}
     if "off" in presets and wanted:
         for r in read_rows(path):
@@ -138,7 +145,8 @@ def plots(c: Collected, img_dir: Path, prefix: str = "mc") -> dict[str, Path]:
         ax.set_ylabel("P(loss of separation)")
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
         fig.tight_layout()
         path = img_dir / f"{prefix}-los-vs-{f}.png"
         fig.savefig(path, dpi=90)
@@ -153,7 +161,8 @@ def plots(c: Collected, img_dir: Path, prefix: str = "mc") -> dict[str, Path]:
     ax.set_xlabel("excess time over the same vehicle without avoidance (s)")
     ax.set_ylabel("share of avoiding vehicles")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     path = img_dir / f"{prefix}-excess-time.png"
     fig.savefig(path, dpi=90)
@@ -344,7 +353,7 @@ def markdown(*, summary: dict, collected: Collected, separation_m: float, model_
                      "min sep (m)", "deadlock", "excess (s)"], rows) + [""]
     if sitl:
         lines += sitl_lines(sitl)
-    lines += run_lines(runs, summary)
+    lines += run_lines(runs, c)
     return "\n".join(lines)
 
 
@@ -384,25 +393,33 @@ def sitl_lines(doc: dict) -> list[str]:
     return out + ["", f"{s.get('agree', '?')} of {s.get('encounters', '?')} predicted.", ""]
 
 
-def run_lines(runs: list[dict], summary: dict) -> list[str]:
+def run_lines(runs: list[dict], c: Collected) -> list[str]:
     out = ["## The run", "",
            "Every invocation of `apfd-mc` on the results directory (from its `runs.jsonl`): rows are "
            "appended as batches finish, and `--resume` flies only the missing (encounter, preset) rows, so "
            "a run can be split (for instance `off,paper` first, a later preset added) with the same rows as one go.", ""]
     rows = []
     for r in runs:
-        busy = r.get("run_busy_s") or 0.0
-        rows.append([r.get("started_utc", "-"), r.get("status", "-"), ",".join(r.get("presets", [])),
-                     str(r.get("flown_rows", "-")), str(r.get("workers", "-")), f"{(r.get('wall_s') or 0) / 60:.1f}",
-                     f"{r['flown_rows'] / busy:.2f}" if busy and r.get("flown_rows") else "-",
-                     f"{r['flown_rows'] / r['flying_wall_s']:.2f}" if r.get("flying_wall_s") and r.get("flown_rows") else "-",
-                     ", ".join(f"{x:.1f}" for x in (r.get("load_average") or [])[:1]) or "-",
-                     f"`{r.get('apfd_commit') or '?'}`"])
-    out += _table(["started (UTC)", "status", "presets", "rows", "workers", "wall (min)", "runs per busy worker-s",
-                   "runs per s", "load at end", "code"], rows)
-    return out + ["", "'Runs per busy worker-s' counts each worker's time inside the engine (on this shared "
-                  "2-core machine that is wall time, other developers' load included); `tools/bench --only mc` "
-                  "measures the CPU cost alone.", ""]
+        n, fly, cpu = r.get("flown_rows") or 0, r.get("flying_wall_s") or 0.0, r.get("run_cpu_s") or 0.0
+        rows.append([r.get("started_utc", "-"), r.get("status", "-"), ",".join(r.get("presets", [])), str(n),
+                     str(r.get("workers", "-")), f"{(r.get('wall_s') or 0) / 60:.1f}",
+                     f"{n / fly:.2f}" if fly and n else "-", f"{n / cpu:.1f}" if cpu and n else "-",
+                     f"{(r.get('load_average') or [float('nan')])[0]:.1f}", f"`{r.get('apfd_commit') or '?'}`"])
+    out += _table(["started (UTC)", "status", "presets", "rows flown", "workers", "wall (min)", "runs per s (wall)",
+                   "runs per CPU-s", "load at end", "code"], rows)
+    total_rows = sum(r.get("flown_rows") or 0 for r in runs)
+    total_wall = sum(r.get("wall_s") or 0.0 for r in runs)
+    out += ["", f"In all: {total_rows} encounter-runs in {total_wall / 60:.1f} min of wall time over {len(runs)} "
+            "invocation(s), on this 2-core machine shared with other developers' work (the load average is "
+            "the machine's, 2 = both cores busy)."]
+    if c.cpu_s:
+        per = {p: cpu / n for p, (n, cpu) in c.cpu_s.items() if n}
+        whole = sum(per.get(p, 0.0) for p in c.presets) * c.encounters
+        out += ["", "The engine's CPU per run, from the rows (each worker's own thread time): "
+                + ", ".join(f"`{p}` {1000 * v:.0f} ms" for p, v in per.items())
+                + f". These {c.encounters} encounters x {len(c.presets)} presets are {whole / 3600:.2f} core-hours: "
+                f"{whole / 2 / 60:.0f} min on 2 free cores."]
+    return out + [""]
 
 
 def _rel(path: Path, doc_dir: Path) -> str:

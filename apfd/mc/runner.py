@@ -44,7 +44,7 @@ def flown(scen: Scenario, preset: str) -> Scenario:
     return dataclasses.replace(scen, apf={**scen.apf, "preset": preset})
 
 
-def _row(enc: Encounter, preset: str, rep: metrics.Report, result, wall_s: float) -> dict[str, Any]:
+def _row(enc: Encounter, preset: str, rep: metrics.Report, result, wall_s: float, cpu_s: float) -> dict[str, Any]:
     avoiding = [v for v in rep.vehicles if not v.hover and v.avoid]  # off: nobody
     excess = [_r(v.excess_time_s) for v in avoiding if v.excess_time_s is not None] if preset != OFF else []
     return {
@@ -56,7 +56,9 @@ def _row(enc: Encounter, preset: str, rep: metrics.Report, result, wall_s: float
         "timed_out": bool(result.info.get("timed_out")),
         "sim_s": _r(result.sim_time_s, 1),
         **enc.factors,
-        "wall_s": _r(wall_s, 4),  # last: the only field that differs between two runs
+        # last: the only fields that differ between two runs (store.TIMING_FIELDS)
+        "wall_s": _r(wall_s, 4),
+        "cpu_s": _r(cpu_s, 4),  # this thread's CPU: the run's cost, whatever else the machine does
     }
 
 
@@ -80,13 +82,13 @@ def run_encounter(model: EncounterModel, seed: int, index: int, presets: Sequenc
     scen = enc.scenario
     rows = []
     if ref_times is None or OFF in presets:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         off = fast.run(flown(scen, OFF), enc.seed)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
         ref_times = [[vid, _r(None if tr.hover else tr.total_time_s)] for vid, tr in sorted(off.tracks.items())]
         if OFF in presets:
             rep = metrics.evaluate(off, off, scen.separation_m)
-            rows.append({**_row(enc, OFF, rep, off, wall), "ref_times_s": ref_times})
+            rows.append({**_row(enc, OFF, rep, off, wall, cpu), "ref_times_s": ref_times})
     ref = _reference(ref_times)
     times = [t for vid, t in ref_times if not scen.vehicle(vid).hover]
     limit = None
@@ -95,10 +97,10 @@ def run_encounter(model: EncounterModel, seed: int, index: int, presets: Sequenc
     for preset in presets:
         if preset == OFF:
             continue
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         res = fast.run(flown(scen, preset), enc.seed, max_time_s=limit)
         rep = metrics.evaluate(res, ref, scen.separation_m)
-        rows.append(_row(enc, preset, rep, res, time.perf_counter() - t0))
+        rows.append(_row(enc, preset, rep, res, time.perf_counter() - t0, time.thread_time() - c0))
     return rows
 
 

@@ -25,7 +25,7 @@ __all__ = ["RunMeta", "ResultsFile", "open_results", "read_rows", "canonical_row
 RESULTS = "results.jsonl"
 META = "run.json"
 RUNS = "runs.jsonl"  # one record per apfd-mc invocation on the directory: when, what, how long, which code
-TIMING_FIELDS = ("wall_s",)  # differ from run to run; everything else is the result
+TIMING_FIELDS = ("wall_s", "cpu_s")  # differ from run to run; everything else is the result
 
 
 @dataclass
