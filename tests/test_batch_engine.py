@@ -211,3 +211,10 @@ def test_refuses_parameters_it_does_not_implement(monkeypatch):
     monkeypatch.setattr(batch, "SUPPORTED_FIELDS", batch.SUPPORTED_FIELDS - {"gate_fade_m"})
     with pytest.raises(batch.UnsupportedParams, match="gate_fade_m"):
         batch.run(scenario.load(REPO / "configs/scenarios/head_on.yaml"), 0)
+
+
+def test_run_many_takes_a_time_limit_per_run():
+    s = scenario.load(REPO / "configs/scenarios/suite/head_on.yaml")
+    short, full = batch.run_many([s, s], [0, 0], max_time_s=[30.0, None])
+    assert short.sim_time_s == 30.0 and short.info["timed_out"] and not full.info["timed_out"]
+    assert_tracks_close("head_on, 30 s", fast.run(s, 0, max_time_s=30.0), short)

@@ -143,6 +143,10 @@ def targets(parts: dict[str, Any]) -> list[dict]:
         add("(6) stack engine, largest real-time swarm", ">= 32 vehicles", f"{s['largest_passing']} vehicles"
             + (f" ({extra} if the machine-bound sizes count)" if extra > s["largest_passing"] else ""),
             s["largest_passing"] >= 32)
+    if parts.get("batch"):
+        from apfd.bench import batch
+        for name, wanted, value, met in batch.targets(parts["batch"]):
+            add(name, wanted, value, met)
     if parts.get("mc"):
         from apfd.bench import mc
         for name, wanted, value, met in mc.targets(parts["mc"]):
@@ -232,6 +236,9 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
                       "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.1f}",
                       f"limited to {r['time_limit_s']:g} s" if r["time_limit_s"] else
                       ("timed out" if r["timed_out"] else "complete")] for r in f["rows"]]))
+    if parts.get("batch"):
+        from apfd.bench import batch
+        out += batch.tables(parts["batch"])
     s = parts.get("stack")
     if s:
         out.append((f"6. Stack engine ({s['scenario']})",
@@ -332,7 +339,11 @@ def markdown(result: dict) -> str:
     for title, header, rows in tables(parts):
         lines += ["", f"## {title}", ""]
         lines += _md_table(header, rows)
-        lines += ["", *NOTES.get(title.split(".")[0], [])]
+        key = title.split(".")[0]
+        if key not in NOTES and parts.get("batch"):
+            from apfd.bench import batch
+            NOTES.update(batch.NOTES)
+        lines += ["", *NOTES.get(key, [])]
         if title.startswith("7.") and parts.get("airtime"):
             lines += [f"- {s}" for s in airtime.explain(parts["airtime"])]
             a12 = airtime.beacon_airtime(12.0, parts["airtime"]["beacon_hz"])
@@ -345,7 +356,7 @@ def markdown(result: dict) -> str:
         lines += ["", "## What bounds the missed targets", ""] + [f"- {b}" for b in bounds]
     lines += ["", "## How to reproduce", "",
               "`make bench` (about 25 minutes; `tools/bench --quick` in a minute or two; `--only NAME` runs",
-              "one part: controller, beacons, daemon, fast, stack, airtime). The JSON with every figure",
+              "one part: controller, beacons, daemon, fast, batch, stack, airtime, mc). The JSON with every figure",
               "is written to `out/bench/bench.json`. Run it on a quiet machine: the lateness figures",
               "measure the scheduler as much as the daemon.", ""]
     return "\n".join(lines)
@@ -524,4 +535,7 @@ def bounds(parts: dict[str, Any]) -> list[str]:
                             f"{first.get('lateness_without_machine_stalls', {}).get('p99_share', float('nan')):.1%}; "
                             f"the machine was {first['cpu'].get('machine_busy_cores', float('nan')):.2f} cores busy)")
             out.append(msg + ".")
+    if parts.get("batch"):
+        from apfd.bench import batch
+        out += batch.bounds(parts["batch"])
     return out

@@ -1,0 +1,160 @@
+"""The batch engine (apfd/sim/batch.py): big swarms, and Monte Carlo encounters in bulk.
+
+* swarm: the circle swap of ``configs/scenarios/suite/circle.yaml`` at each size, as the fast
+  engine's part measures it, flown by the batch engine; simulated seconds per wall second
+  and per CPU second of this process (the machine is shared: CPU time is what one core
+  gives this engine, wall time what it got);
+* encounters: two-vehicle encounters of the Monte Carlo's model (``configs/mc/default.yaml``,
+  preset safe) flown one by one on the fast engine and together by ``batch.run_many``, by CPU
+  time per encounter; the first few are checked to give the same closest approach.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from apfd.sim import batch, fast, metrics, scenario
+
+REPO = Path(__file__).resolve().parents[2]
+CIRCLE = REPO / "configs" / "scenarios" / "suite" / "circle.yaml"
+MC_MODEL = REPO / "configs" / "mc" / "default.yaml"
+
+
+def _timed(fn):
+    c0, w0 = time.process_time(), time.perf_counter()
+    out = fn()
+    return out, time.process_time() - c0, time.perf_counter() - w0
+
+
+def swarm(sizes: tuple[int, ...] = (16, 64, 256, 1000), limits: dict[int, float] | None = None,
+          progress: Callable[[str], None] = lambda s: None) -> list[dict[str, Any]]:
+    limits = limits or {}
+    rows = []
+    for n in sizes:
+        over = [f"circle.n={n}"] + ([f"max_time_s={limits[n]}"] if n in limits else [])
+        scen = scenario.load(CIRCLE, tuple(over))
+        res, cpu, wall = _timed(lambda: batch.run(scen, 0, progress=progress))
+        rep = metrics.evaluate(res, None, scen.separation_m)
+        c = res.counters
+        rows.append({
+            "vehicles": n, "radius_m": scen.circle.effective_radius_m(), "sim_time_s": res.sim_time_s,
+            "wall_time_s": wall, "cpu_time_s": cpu, "real_time_factor": res.sim_time_s / wall,
+            "real_time_factor_cpu": res.sim_time_s / cpu, "time_limit_s": limits.get(n),
+            "timed_out": bool(res.info.get("timed_out")), "ticks": c.get("ticks", 0),
+            "neighbors_per_tick": c.get("neighbors_passed", 0) / max(1, c.get("ticks", 1)),
+            "min_separation_m": rep.min_separation_m,
+        })
+        progress(f"  batch engine, {n} vehicles: {rows[-1]['real_time_factor_cpu']:.1f}x per CPU second, "
+                 f"{rows[-1]['real_time_factor']:.1f}x wall ({res.sim_time_s:.0f} s simulated)")
+    return rows
+
+
+def encounters(n_fast: int = 12, n_batch: int = 1000, seed: int = 99,
+               progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+    from apfd.mc import model as mc_model
+    from apfd.mc.runner import flown
+    from apfd.mc.sampling import encounter
+
+    m = mc_model.load(MC_MODEL)
+    encs = [encounter(m, seed, i) for i in range(n_batch)]
+    scens = [flown(e.scenario, "safe") for e in encs]
+    seeds = [e.seed for e in encs]
+    ref, cpu_f, wall_f = _timed(lambda: [fast.run(s, sd) for s, sd in zip(scens[:n_fast], seeds[:n_fast])])
+    got, cpu_b, wall_b = _timed(lambda: batch.run_many(scens, seeds))
+    same = all(metrics.evaluate(a, None, s.separation_m).min_separation_m
+               == metrics.evaluate(b, None, s.separation_m).min_separation_m
+               for a, b, s in zip(ref, got, scens))
+    sim_fast = sum(r.sim_time_s for r in ref)
+    sim_batch = sum(r.sim_time_s for r in got)
+    out = {"model": str(MC_MODEL.relative_to(REPO)), "preset": "safe", "fast_encounters": n_fast,
+           "batch_encounters": n_batch, "fast_cpu_s": cpu_f, "batch_cpu_s": cpu_b, "batch_wall_s": wall_b,
+           "fast_cpu_ms_per_encounter": cpu_f / n_fast * 1e3, "batch_cpu_ms_per_encounter": cpu_b / n_batch * 1e3,
+           "fast_sim_s_per_encounter": sim_fast / n_fast, "batch_sim_s_per_encounter": sim_batch / n_batch,
+           "same_min_separation": same}
+    # Per simulated second, so that encounters of different lengths compare fairly.
+    out["speedup"] = (cpu_f / sim_fast) / (cpu_b / sim_batch)
+    progress(f"  encounters: fast {out['fast_cpu_ms_per_encounter']:.1f} ms CPU each, batch of {n_batch} "
+             f"{out['batch_cpu_ms_per_encounter']:.1f} ms: {out['speedup']:.1f}x")
+    return out
+
+
+def measure(quick: bool = False, progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+    if quick:
+        return {"swarm": swarm((16,), {16: 20.0}, progress),
+                "encounters": encounters(2, 8, progress=progress)}
+    # 256: as the fast engine's part (200 s covers the crowd at the centre); 1000: the circle is
+    # 6.4 km across, 200 s is the approach only (the vehicles meet after about 640 s).
+    return {"swarm": swarm((16, 64, 256, 1000), {256: 200.0, 1000: 200.0}, progress),
+            "encounters": encounters(progress=progress)}
+
+
+def targets(p: dict[str, Any]) -> list[tuple[str, str, str, bool | None]]:
+    out = []
+    for n, want in ((256, 10.0), (1000, 1.0)):
+        r = next((x for x in p["swarm"] if x["vehicles"] == n), None)
+        if r:
+            out.append((f"(5b) batch engine, {n} vehicles", f">= {want:g}x real time on one core",
+                        f"{r['real_time_factor_cpu']:.1f}x per CPU second ({r['real_time_factor']:.1f}x wall)",
+                        r["real_time_factor_cpu"] >= want))
+    e = p.get("encounters")
+    if e:
+        out.append(("(5c) batch engine, Monte Carlo encounters", ">= 10x the fast engine",
+                    f"{e['speedup']:.1f}x ({e['batch_cpu_ms_per_encounter']:.1f} vs "
+                    f"{e['fast_cpu_ms_per_encounter']:.1f} ms CPU per encounter)", e["speedup"] >= 10.0))
+    return out
+
+
+def tables(p: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
+    rows = [[str(r["vehicles"]), f"{r['radius_m']:.0f}", f"{r['sim_time_s']:.0f}", f"{r['cpu_time_s']:.1f}",
+             f"{r['wall_time_s']:.1f}", f"{r['real_time_factor_cpu']:.1f}x", f"{r['real_time_factor']:.1f}x",
+             f"{r['neighbors_per_tick']:.1f}", "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.1f}",
+             f"limited to {r['time_limit_s']:g} s" if r["time_limit_s"] else
+             ("timed out" if r["timed_out"] else "complete")] for r in p["swarm"]]
+    out = [("5b. Batch engine, circle swap (preset safe)",
+            ["vehicles", "radius m", "simulated s", "CPU s", "wall s", "sim s / CPU s", "sim s / wall s",
+             "neighbours / tick", "min sep m", "note"], rows)]
+    e = p.get("encounters")
+    if e:
+        out.append(("5c. Batch engine, Monte Carlo encounters (two vehicles, preset safe)",
+                    ["engine", "encounters", "CPU s", "ms CPU per encounter", "simulated s per encounter",
+                     "speed-up per simulated s", "same closest approach"],
+                    [["fast (one by one)", str(e["fast_encounters"]), f"{e['fast_cpu_s']:.1f}",
+                      f"{e['fast_cpu_ms_per_encounter']:.1f}", f"{e['fast_sim_s_per_encounter']:.0f}", "1x", "-"],
+                     ["batch (run_many)", str(e["batch_encounters"]), f"{e['batch_cpu_s']:.1f}",
+                      f"{e['batch_cpu_ms_per_encounter']:.1f}", f"{e['batch_sim_s_per_encounter']:.0f}",
+                      f"{e['speedup']:.1f}x", "yes" if e["same_min_separation"] else "NO"]]))
+    return out
+
+
+NOTES = {
+    "5b": ["The same scenarios as 5 on `apfd-sim --engine batch`, which gives the fast engine's tracks bit",
+           "for bit (tests/test_batch_engine.py). 'Sim s / CPU s' divides by this process's CPU time: what",
+           "one core gives the engine, whatever else the shared machine runs; 'sim s / wall s' is what it",
+           "got. The targets are one core's, so they are judged on CPU time; the wall figure is beside it."],
+    "5c": ["Encounters of the Monte Carlo's model flown with the safe preset: the first ones one by one",
+           "on the fast engine, all of them at once by `batch.run_many` (one group of arrays per",
+           "encounter). 'Same closest approach': the runs both engines flew agree exactly."],
+}
+
+
+def bounds(p: dict[str, Any]) -> list[str]:
+    out = []
+    big = next((x for x in p["swarm"] if x["vehicles"] == 1000), None)
+    if big and big.get("time_limit_s") and big["sim_time_s"] < 640:
+        out.append(f"(5b) 1000 vehicles: the figure covers the first {big['sim_time_s']:.0f} s, the approach to the "
+                   f"centre of a {big['radius_m']:.0f} m circle ({big['neighbors_per_tick']:.1f} neighbours per tick), "
+                   f"not the crowd where all meet (after about {big['radius_m'] / 10:.0f} s).")
+    e = p.get("encounters")
+    if e and e["speedup"] < 10:
+        out.append(f"(5c) encounters: {e['speedup']:.1f}x. Per simulated second every vehicle costs a fixed number of "
+                   f"numpy operations; with two vehicles per encounter the batch is elementwise-bound, and "
+                   f"reproducing math.hypot bit for bit (about 25 operations per norm) is a large part of it.")
+    for r in p["swarm"]:
+        want = 10.0 if r["vehicles"] == 256 else 1.0 if r["vehicles"] == 1000 else None
+        if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:
+            out.append(f"(5b) {r['vehicles']} vehicles: met on CPU time ({r['real_time_factor_cpu']:.1f}x) but not on "
+                       f"the wall clock ({r['real_time_factor']:.1f}x): this process got "
+                       f"{r['cpu_time_s'] / r['wall_time_s']:.0%} of a core on the shared machine.")
+    return out
