@@ -16,6 +16,7 @@ import sys
 import time
 import urllib.request
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -182,8 +183,19 @@ def test_monitor_is_passive_and_serves_on_loopback_only(tmp_path):
 EAST_M = 30.0  # vehicle 2's home is this far east of vehicle 1's
 
 
-@pytest.mark.slow
-def test_monitor_against_two_real_daemons(tmp_path):
+@dataclass
+class TwoDaemons:
+    doc: dict  # the monitor's state.json while both flew
+    summary: str  # its stop line(s)
+    true_m: float  # the fakes' true horizontal separation at that moment
+    record: Path  # the monitor's recording
+    flight_logs: dict[int, list[Path]]  # the daemons' own flight logs
+
+
+@pytest.fixture(scope="module")
+def two_daemons(tmp_path_factory) -> TwoDaemons:
+    """Two real keyed daemons flying north side by side, 30 m apart, and the monitor."""
+    tmp_path = tmp_path_factory.mktemp("two-daemons")
     key_file = tmp_path / "swarm.key"
     key_file.write_text(secrets.token_hex(32) + "\n")
     key_file.chmod(0o600)
@@ -216,24 +228,29 @@ def test_monitor_against_two_real_daemons(tmp_path):
         t1, t2 = d1.ap.ctl.truth(), d2.ap.ctl.truth()
         n1, e1, _ = ORIGIN.to_ned(t1["lat"], t1["lon"], t1["alt_m"])
         n2, e2, _ = ORIGIN.to_ned(t2["lat"], t2["lon"], t2["alt_m"])
-        true_m = math.hypot(n2 - n1, e2 - e1)
         os.killpg(mon.pid, signal.SIGTERM)
         assert mon.wait(15) == 0
         summary = mon.stderr.read()
+    return TwoDaemons(doc, summary, math.hypot(n2 - n1, e2 - e1), record,
+                      {1: sorted(d1.log_dir.glob("*.jsonl")), 2: sorted(d2.log_dir.glob("*.jsonl"))})
 
+
+@pytest.mark.slow
+def test_monitor_against_two_real_daemons(two_daemons, tmp_path):
+    doc, summary = two_daemons.doc, two_daemons.summary
     assert [v["id"] for v in doc["vehicles"]] == [1, 2]
     for v in doc["vehicles"]:
         assert {"ARMED", "IN_AIR", "GPS_OK"} <= set(v["flags"]) and v["age_s"] < 1.5
     assert doc["closest"] == [1, 2]
     pair = doc["pairs"][0]
     # beacons are up to one period (0.2 s) old and the fakes' GPS is noisy: a few metres
-    assert pair["horizontal_m"] == pytest.approx(true_m, abs=4.0)
+    assert pair["horizontal_m"] == pytest.approx(two_daemons.true_m, abs=4.0)
     assert doc["alarm"] is (pair["horizontal_m"] < 40.0)
     assert doc["counters"]["table_accepted"] > 20
     assert doc["counters"].get("bad_tag", 0) == 0 and doc["counters"].get("bad_unauthenticated", 0) == 0
     # the recording replays: apfd-replay reads it and finds the pair at the monitor's minimum
     out = tmp_path / "replay.json"
-    res = subprocess.run([sys.executable, "-m", "apfd.replay.cli", str(record), "--json", str(out)],
+    res = subprocess.run([sys.executable, "-m", "apfd.replay.cli", str(two_daemons.record), "--json", str(out)],
                          capture_output=True, text=True, timeout=120, cwd=REPO)
     assert res.returncode == 0, res.stderr
     rep = json.loads(out.read_text())
@@ -241,3 +258,25 @@ def test_monitor_against_two_real_daemons(tmp_path):
     seen = float(re.search(r"closest seen ([\d.]+) m", summary).group(1))
     (rpair,) = rep["pairs"]
     assert rpair["min_horizontal_m"] == pytest.approx(seen, abs=1.0), summary
+
+
+@pytest.mark.slow
+def test_real_flight_log_exports_to_a_tlog_with_the_same_separations(two_daemons, tmp_path):
+    """apfd-replay LOG --export tlog on a real daemon's log (the flight above): read back, the
+    vehicle and the neighbour it reported give the separations its ticks recorded."""
+    from apfd.replay import export, flights
+    from apfd.shell import flightlog
+
+    logs = two_daemons.flight_logs[1]
+    (run,) = flights.group_logs(logs)
+    (res,) = export.export([run], "tlog", str(tmp_path / "v1.tlog"))
+    ticks = [r for p in logs for r in flightlog.read(p) if r.get("kind") == "tick"]
+    airborne = [t for t in ticks if -t["own"]["down_m"] > tlog.AIRBORNE_REL_ALT_M]
+    seen = [math.hypot(n["north_m"] - t["own"]["north_m"], n["east_m"] - t["own"]["east_m"])
+            for t in airborne for n in t["neighbors"] if n["sender_id"] == 2]
+    assert len(seen) > 50
+    origin, tracks = tlog.build(tlog.read([res.path]))
+    traffic = tlog.read_traffic([res.path], origin)
+    assert sorted(traffic) == [(1, 2)]
+    (pair,) = tlog.traffic_pairs(tracks, traffic, 10.0, tracks[1].t_s[0])
+    assert pair.min_horizontal_m == pytest.approx(min(seen), abs=0.1)
