@@ -280,3 +280,21 @@ def test_real_flight_log_exports_to_a_tlog_with_the_same_separations(two_daemons
     assert sorted(traffic) == [(1, 2)]
     (pair,) = tlog.traffic_pairs(tracks, traffic, 10.0, tracks[1].t_s[0])
     assert pair.min_horizontal_m == pytest.approx(min(seen), abs=0.1)
+
+
+def test_terminal_views_show_the_closest_pair_and_the_alarm():
+    import io
+
+    from rich.console import Console
+
+    from apfd.monitor.terminal import plain_line, renderable
+
+    snap = ((beacon(1, 1, 0, 0), 0.1), (beacon(2, 1, 9, 0), 0.2), (beacon(3, 1, 0, 50), 4.0))
+    pic = picture(snap, ORIGIN, 10.0, separation_m=15.0, stale_s=3.0)
+    line = plain_line(pic, 8.5)
+    assert line.startswith("vehicles 3  closest 1-2 9.0 m  ALARM  min seen 8.5 m") and "3:4.0s(stale)" in line
+    out = io.StringIO()
+    Console(file=out, width=120, color_system=None).print(renderable(pic, 8.5, "key 1 on 127.255.255.255:47800"))
+    text = out.getvalue()
+    assert "ALARM 1-2 9.0 m < 15 m" in text and "ARMED IN_AIR GPS_OK" in text
+    assert "1 - 2" in text and "1 - 3" not in text  # the stale vehicle is in no pair

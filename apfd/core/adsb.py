@@ -5,9 +5,9 @@ fields to MAVSDK's MAVLink pass-through; the flight-log export and the monitor's
 write the same fields into a .tlog.
 
 ICAO addresses: sender id ``s`` (u16) is ICAO ``APFD_ICAO_BASE + s``, i.e. the block
-``0xF10000..0xF1FFFF``. Real transponders never use it: it lies in the ``F`` block that
-ICAO Annex 10 keeps out of the states' allocations (ICAO itself holds ``F00000..F07FFF``
-for special use), and apfd owns it inside a swarm. ArduPilot forwards ADSB_VEHICLE from one
+``0xF10000..0xF1FFFF``: in the ``F`` range above ICAO's own special-use blocks, which (as
+we read ICAO Annex 10 Vol. III, Table 9-1) is allocated to no state, so no real transponder
+should use it; apfd owns it inside a swarm. ArduPilot forwards ADSB_VEHICLE from one
 link to the others, so apfd may hear its own traffic back through the autopilot: anything
 in this block is apfd's own and is dropped on the way in (:func:`is_apfd_icao`); the
 beacons already carry it, fresher and authenticated.
