@@ -1,9 +1,11 @@
-"""Every failsafe, triggered by fault injection in the fake autopilot or on the network, on the
-full stack: a real apfd process, real MAVSDK, the fake ArduCopter over UDP loopback.
+"""Every failsafe's wiring, triggered by fault injection in the fake autopilot or on the network,
+on the full stack: a real apfd process, real MAVSDK, the fake ArduCopter over UDP loopback.
 
-docs/safety.md lists each trigger, the action, and the test here (or in test_daemon.py /
-test_restart.py) that proves it. Waits are bounded; timing is asserted only where the
-behaviour needs a bound (the watchdog), and generously.
+*When* each failsafe fires and what follows is decided in the pure core and unit-tested in
+milliseconds: tests/test_observe.py (apfd.core.observe with the table), test_supervisor.py (the
+table), test_liveness.py (the watchdog on a fake clock). Here: that the decisions reach the
+vehicle. docs/safety.md lists each trigger, the action, and the tests that prove it. Waits are
+bounded; wall-clock bounds only where the behaviour needs one (the watchdog), and generously.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import signal
 import time
 
 import pytest
+
 from daemon_harness import report_metric, running_daemon, states_of, ticks
 
 from apfd.core.supervisor import Event, State, next_state
@@ -138,24 +141,18 @@ def test_gps_degraded_holds_then_resumes_when_configured(tmp_path):
 # --- pilot ------------------------------------------------------------------------------
 
 @pytest.mark.slow
-@pytest.mark.parametrize("resume", [False, True], ids=["stays_yielded", "resumes"])
-def test_pilot_hands_back_guided_resumes_only_when_configured(tmp_path, resume):
-    """The override itself: test_daemon.py::test_pilot_mode_change_stops_commanding_at_once_and_keeps_beaconing."""
-    with running_daemon(tmp_path, cfg({"safety": {"resume_after_pilot": resume}})) as d:
+def test_pilot_hands_back_guided_and_we_resume_when_configured(tmp_path):
+    """The override itself: test_daemon.py::test_pilot_mode_change_stops_commanding_at_once_and_keeps_beaconing;
+    staying yielded by default: test_observe.py::test_pilot_hands_back_guided_resumes_only_when_configured."""
+    with running_daemon(tmp_path, cfg({"safety": {"resume_after_pilot": True}})) as d:
         flying(d)
         d.ap.ctl.set_mode(Mode.LOITER)
         d.wait_state("yielded_to_pilot", 5)
         time.sleep(1.0)
         d.ap.ctl.set_mode(Mode.GUIDED)  # the pilot hands back
         before = d.setpoints()
-        if resume:
-            d.wait_for(lambda: d.states()[-1] == "avoiding", 8, "taken back")
-            d.wait_for(lambda: d.setpoints() > before + 10, 10, "setpoints again")
-        else:
-            time.sleep(4.0)
-            assert d.states()[-1] == "yielded_to_pilot"
-            assert d.setpoints() == before, "commanded a vehicle the pilot had"
-            assert d.ap.ctl.status()["mode"] == Mode.GUIDED  # and never touched its mode
+        d.wait_for(lambda: d.states()[-1] == "avoiding", 8, "taken back")
+        d.wait_for(lambda: d.setpoints() > before + 10, 10, "setpoints again")
         recs = d.records()
     held = span(recs, "yielded_to_pilot", "avoiding")
     assert held and not sent_in(held)
@@ -187,10 +184,13 @@ def test_loop_stall_watchdog_stops_the_stream_and_the_vehicle_holds(tmp_path):
     report_metric("watchdog", {"stream_stopped_after_s": stop_s, "silence_at_fire_s": dog["silence_s"],
                                "setpoints_during_stall": during[-1] - during[0] if during else 0})
     # MAVSDK kept re-sending the last setpoint from its own thread while the loop was
-    # stuck (the hazard), until the watchdog ended it: well before the stall ended.
+    # stuck (the hazard), until the watchdog ended it: well before the 3 s stall ended.
+    # The decision's exact bound (fires past 0.95 s, at most 1 s after the last feed) is
+    # test_liveness.py's, on a fake clock; here only generous wall-clock bounds, since this
+    # VM stalls threads too (up to ~0.2 s).
     assert during and during[-1] > during[0]
-    assert 0.0 < stop_s <= 1.5, f"stream stopped {stop_s:.2f} s after the stall began"
-    assert dog["silence_s"] <= 1.0
+    assert 0.0 < stop_s <= 2.5, f"stream stopped {stop_s:.2f} s after the stall began"
+    assert 0.9 < dog["silence_s"] <= 2.0
 
 
 # --- a close neighbour goes silent -----------------------------------------------------

@@ -6,10 +6,12 @@ A few long-lived tasks under one ``asyncio.TaskGroup``, each owning one thing:
   re-requests the telemetry streams after a reconnect, and whenever telemetry goes stale
   while the autopilot is still there (an autopilot reboot can be too short for MAVSDK to
   report a disconnect, but it leaves every stream off);
-- ``control``: the fixed-rate tick on the monotonic clock (lateness measured): turns what
-  telemetry shows into events for the table in :mod:`apfd.core.supervisor` (:meth:`_observe`,
-  the only place that does), reads the neighbour table, runs :func:`apfd.core.tick.step`, sends
-  the command while the state says so and logs every input and output;
+- ``control``: the fixed-rate tick on the monotonic clock (lateness measured): hands a
+  telemetry snapshot to :func:`apfd.core.observe.observe` (which decides when an event fires)
+  and its events to the table in :mod:`apfd.core.supervisor` (which says what they mean),
+  assembles the neighbours (:func:`apfd.core.neighborhood.assemble`), runs
+  :func:`apfd.core.tick.step`, sends the command while the state says so and logs every
+  input and output;
 - ``beacon_send``: our beacon at ``beacon.rate_hz``; received beacons arrive by callback.
 
 On entering a state the daemon runs that state's action (one action task at a time; a new
@@ -35,13 +37,15 @@ from apfd.core import beacon as beacon_codec
 from apfd.shell import flightlog
 from apfd.core import tick
 from apfd.shell import keys, logsetup, sdnotify
-from apfd.core.adsb import ADSB_ID_BASE
 from apfd.core.apf import ControllerMemory, Target
 from apfd.core.beacon import Beacon, Status
 from apfd.config import Config
 from apfd.core.geo import GeoOrigin
 from apfd.core.mission import Mission, Progress
+from apfd.core.neighborhood import SilentNeighbors, assemble
 from apfd.core.neighbors import NeighborTable
+from apfd.core.observe import ObserverMemory, SafetyRules, TelemetrySnapshot, found_airborne, observe
+from apfd.core import observe as observer
 from apfd.core.state import NeighborState, OwnState, VelocityCommand
 from apfd.core.supervisor import ACTIONS, COMMANDING, Event, State, next_state
 from apfd.core.liveness import WatchdogGate
@@ -55,25 +59,8 @@ log = logsetup.get("apfd.daemon")
 
 EXIT_OK, EXIT_FAILED, EXIT_REFUSED = 0, 1, 2
 ZERO = VelocityCommand(0.0, 0.0, 0.0)
-ADSB_TIMEOUT_S = 10.0
-# Modes the vehicle should show in each state (MAVSDK's names for ArduCopter's modes:
-# GUIDED -> OFFBOARD, BRAKE/LOITER -> HOLD). Any other mode is the pilot's (or the
-# autopilot's own failsafe's): we yield.
-EXPECTED_MODES: dict[State, frozenset[str]] = {
-    State.TAKING_OFF: frozenset({"OFFBOARD", "TAKEOFF"}),
-    State.AVOIDING: frozenset({"OFFBOARD"}),
-    State.HOLDING: frozenset({"HOLD", "OFFBOARD"}),
-    State.GPS_HOLD: frozenset({"HOLD", "OFFBOARD"}),
-    State.FAILSAFE: frozenset({"HOLD", "OFFBOARD"}),
-    State.LANDING: frozenset({"LAND"}),
-}
-OUR_MODES = frozenset({"OFFBOARD", "HOLD"})  # after a link loss: still ours, or taken over
-MODE_SETTLE_S = 3.0  # a commanded mode shows in HEARTBEAT within this (MAVSDK note)
-STALE_TICKS = 2  # telemetry stale on this many ticks in a row = link lost
-LATE_TICK_S = 0.5  # a tick this late follows a stalled loop: judge telemetry next tick
 STREAM_RETRY_S = 2.0  # re-request streams this often while telemetry is stale
 HOLD_RETRY_S = 1.0  # a refused BRAKE (no GPS) is asked again this often
-GPS_RECOVER_S = 3.0  # GPS good this long before a GPS hold ends
 REPLAY_MEMORY_S = 3600.0  # high-water marks of forgotten senders are kept this long
 
 
@@ -101,10 +88,14 @@ class Daemon:
         self.table = NeighborTable(cfg.vehicle.id, timeout_s=cfg.beacon.neighbor_timeout_s,
                                    max_senders=cfg.beacon.max_neighbors, max_age_s=freshness,
                                    remember_s=REPLAY_MEMORY_S)
-        # Silent neighbours: expired while in the air; kept in mind (and fed to the
-        # controller with their growing age) so that the safe preset keeps its caution.
-        self.silent: dict[int, tuple[Beacon, float]] = {}
-        self.keep_silent = self.params.stale_caution_radius_m > 0.0
+        # Silent neighbours (expired while in the air): only a preset with a stale caution uses them.
+        self.silent = SilentNeighbors(cfg.safety.silent_neighbor_memory_s,
+                                      enabled=self.params.stale_caution_radius_m > 0.0)
+        sc = cfg.safety
+        self.rules = SafetyRules(sc.telemetry_timeout_s, sc.min_gps_fix, sc.min_satellites, sc.max_gps_error_m,
+                                 shadow=self.shadow, takeoff=cfg.mission.takeoff,
+                                 resume_on_restart=sc.on_restart == "resume")
+        self.observer = ObserverMemory(state_since_s=self.state_since_s)
         self.keyring: beacon_codec.KeyArg = None
         self.receiver: BeaconReceiver | None = None
         self.transport: BeaconTransport | None = None
@@ -118,7 +109,6 @@ class Daemon:
         self.progress = Progress()
         self.progress_file: Path | None = None
         self.memory = ControllerMemory()
-        self.last_command = ZERO
         self.epoch = 0
         self.seq = 0
         self.lateness_s: list[float] = []
@@ -126,13 +116,8 @@ class Daemon:
         self.exit_code = EXIT_OK
         self._stop = asyncio.Event()
         self._action_task: asyncio.Task | None = None
-        self._mode_settled = False
         self._takeoff_sent = False
-        self._first_decision = True  # the first READY decides: on the ground, or found airborne
-        self._found_airborne = False
         self._stall_requested = False
-        self._stale_ticks = 0
-        self._gps_good_since: float | None = None
         self._faulted = False
         self._ready_sent = False
         self._commanding_since: float | None = None  # set while our setpoints steer the vehicle
@@ -217,8 +202,9 @@ class Daemon:
 
     def _on_signal(self, sig: int) -> None:
         log.info("signal", signal=signal.Signals(sig).name)
-        self._stopped_from = f"{self.state.value} ({signal.Signals(sig).name})"
-        self._set_state(State.STOPPED, Event.STOP)
+        if self._stopped_from is None:
+            self._stopped_from = f"{self.state.value} ({signal.Signals(sig).name})"
+        self.event(Event.STOP)  # the table's STOP rows (every state but STOPPED itself)
         self._stop.set()
 
     def _request_stall(self) -> None:
@@ -260,8 +246,7 @@ class Daemon:
     def _set_state(self, target: State, event: Event) -> None:
         previous, self.state = self.state, target
         self.state_since_s = time.monotonic()
-        self._mode_settled = False
-        self._stale_ticks = 0
+        self.observer = self.observer.entered(self.state_since_s)
         log.info("state", state=target.value, previous=previous.value, trigger=event.value)
         self.notifier.status(target.value)
         self.gcs.state_change(target.value, event.value)
@@ -394,22 +379,10 @@ class Daemon:
             was = tel.connected
 
     def _position_usable(self, now_s: float) -> bool:
-        """A fresh 3D fix and a position estimate: good enough to beacon."""
-        tel = self.vehicle.telemetry
-        return (tel.position_age_s(now_s) < self.cfg.safety.telemetry_timeout_s
-                and tel.gps_fix >= self.cfg.safety.min_gps_fix and tel.global_position_ok
-                and math.isfinite(tel.lat_deg))
+        return observer.position_usable(self._snapshot(now_s), self.rules)
 
     def _gps_ok(self, now_s: float) -> bool:
-        """Good enough to fly on: usable, enough satellites, and the receiver's own
-        horizontal uncertainty (GPS_RAW_INT h_acc) within ``max_gps_error_m``."""
-        tel = self.vehicle.telemetry
-        return (self._position_usable(now_s) and tel.satellites >= self.cfg.safety.min_satellites
-                and not tel.gps_h_acc_m > self.cfg.safety.max_gps_error_m)
-
-    def _status_known(self) -> bool:
-        tel = self.vehicle.telemetry
-        return tel.armed_s > 0 and tel.in_air_s > 0 and tel.flight_mode_s > 0
+        return observer.gps_ok(self._snapshot(now_s), self.rules)
 
     def _set_origin(self) -> None:
         lat, lon, alt = self.vehicle.telemetry.home
@@ -518,39 +491,17 @@ class Daemon:
 
     # --- the control tick ------------------------------------------------------------------
     def _neighbors(self, now_s: float) -> tuple[NeighborState, ...]:
-        """Every known vehicle, in our NED frame, with the age of what we know of it;
-        silent ones (expired while in the air) too, for ``silent_neighbor_memory_s``."""
-        for b, rx_s in self.table.expire_entries(now_s):
-            if self.keep_silent and b.flags & Status.IN_AIR and not b.flags & Status.LANDED:
-                self.silent[b.sender_id] = (b, rx_s)
-                self.counters["neighbors_silent"] += 1
-                log.warning("neighbor_silent", sender_id=b.sender_id, age_s=round(now_s - rx_s, 2))
-                self.flight_log.write("neighbor_silent", {"t_s": now_s, "id": b.sender_id,
-                                                          "age_s": now_s - rx_s})
-        memory_s = self.cfg.safety.silent_neighbor_memory_s
-        for sid, (_, rx_s) in list(self.silent.items()):
-            if sid in self.table or now_s - rx_s > memory_s:
-                del self.silent[sid]
-        out: list[NeighborState] = []
-        known = [(b, age_s, False) for b, age_s in self.table.snapshot(now_s)]
-        known += [(b, now_s - rx_s, True) for b, rx_s in self.silent.values()]
-        for b, age_s, silent in known:
-            n, e, d = self.origin.to_ned(b.lat_deg, b.lon_deg, b.alt_m)
-            vn, ve, vd = b.vel_ned_m_s
-            # Not avoiding (its beacon says so), or silent: it will not give way.
-            kind = "noncoop" if silent or b.flags & Status.PILOT else "beacon"
-            out.append(NeighborState(b.sender_id, n, e, d, vn, ve, vd, age_s, kind))
+        """Every known vehicle in our NED frame (:func:`apfd.core.neighborhood.assemble`)."""
+        expired = self.table.expire_entries(now_s)
+        for b, rx_s in self.silent.update(expired, self.table, now_s):
+            self.counters["neighbors_silent"] += 1
+            log.warning("neighbor_silent", sender_id=b.sender_id, age_s=round(now_s - rx_s, 2))
+            self.flight_log.write("neighbor_silent", {"t_s": now_s, "id": b.sender_id, "age_s": now_s - rx_s})
         adsb = self.vehicle.telemetry.adsb
-        for icao, a in list(adsb.items()):
-            age_s = now_s - a.rx_s
-            if age_s > ADSB_TIMEOUT_S:
-                del adsb[icao]
-                continue
-            n, e, d = self.origin.to_ned(a.lat_deg, a.lon_deg, a.alt_m)
-            h = math.radians(a.heading_deg)
-            out.append(NeighborState(ADSB_ID_BASE + icao, n, e, d, a.horizontal_speed_m_s * math.cos(h),
-                                     a.horizontal_speed_m_s * math.sin(h), -a.vertical_speed_m_s, age_s, "adsb"))
-        return tuple(out)
+        neighbors, stale = assemble(self.table.snapshot(now_s), self.silent, adsb, self.origin, now_s)
+        for icao in stale:
+            del adsb[icao]
+        return neighbors
 
     def _own(self) -> OwnState:
         tel = self.vehicle.telemetry
@@ -611,7 +562,6 @@ class Daemon:
                 self.progress = out.progress
                 self._save_progress()
             self.memory = out.memory
-            self.last_command = out.command
             self.last_diag_avoiding = out.diagnostics.avoiding
             if out.mission_done and self.state is State.AVOIDING:
                 self.event(Event.MISSION_DONE)
@@ -621,125 +571,56 @@ class Daemon:
             "geo": [tel.lat_deg, tel.lon_deg, tel.abs_alt_m],
         }
         if self.silent:
-            record["silent"] = sorted(self.silent)
+            record["silent"] = self.silent.ids()
         self.flight_log.write("tick", record)
 
-    def _observe(self, now_s: float, lateness: float) -> None:
-        """Turn what telemetry shows into events (the table decides what they mean)."""
+    def _snapshot(self, now_s: float, lateness_s: float = 0.0, watchdog_fired: bool = False) -> TelemetrySnapshot:
+        """The vehicle's telemetry at ``now_s`` as the core's observer reads it."""
         tel = self.vehicle.telemetry
-        state = self.state
-        if state in (State.CONNECTING, State.STOPPED, State.PASSIVE, State.LANDED):
-            return
-        if self.watchdog.fired:
+        return TelemetrySnapshot(
+            connected=tel.connected, position_age_s=tel.position_age_s(now_s),
+            position_finite=math.isfinite(tel.lat_deg), gps_fix=tel.gps_fix, satellites=tel.satellites,
+            gps_h_acc_m=tel.gps_h_acc_m, global_position_ok=tel.global_position_ok,
+            home_known=tel.home is not None,
+            status_known=tel.armed_s > 0 and tel.in_air_s > 0 and tel.flight_mode_s > 0,
+            armed=tel.armed, in_air=tel.in_air, in_air_age_s=now_s - tel.in_air_s, flight_mode=tel.flight_mode,
+            lateness_s=lateness_s, watchdog_fired=watchdog_fired, takeoff_sent=self._takeoff_sent)
+
+    def _observe(self, now_s: float, lateness: float) -> None:
+        """What telemetry shows, as events (:func:`apfd.core.observe.observe` decides when
+        they fire, the table what they mean); here only their I/O: logs, origin, progress."""
+        fired = self.watchdog.fired > 0
+        if fired:
             self.watchdog.fired = 0
             log.error("loop_stalled_watchdog_fired", silence_s=round(self.watchdog.last_silence_s, 3))
             self.flight_log.write("watchdog", {"t_s": now_s, "wall_time_s": time.time(),
                                                "silence_s": self.watchdog.last_silence_s})
-            if self._commanding_since is not None:
-                self.gcs.failsafe_reason = f"loop stall, watchdog {self.watchdog.last_silence_s:.1f}s"
-                self.event(Event.FAULT)
-            return
-        if lateness > LATE_TICK_S:
-            return  # the loop was stalled: let the telemetry backlog in before judging the link
-        fresh = tel.connected and tel.position_age_s(now_s) <= self.cfg.safety.telemetry_timeout_s
-        self._stale_ticks = 0 if fresh else self._stale_ticks + 1
-        link_lost = self._stale_ticks >= STALE_TICKS
-        if state is State.WAITING_GPS:
-            if fresh and self._gps_ok(now_s) and tel.home is not None and self._status_known():
-                if self.origin is None:
-                    self._set_origin()
-                self.event(Event.GPS_OK)
-            return
-        if state is State.READY:
-            if link_lost:
-                self.event(Event.LINK_LOST)
-            elif not self._gps_ok(now_s):
-                self.event(Event.GPS_BAD)
-            else:
-                self._decide_start()
-            return
-        landed = not tel.in_air and not tel.armed and now_s - tel.in_air_s < 5.0
-        if state is State.LINK_LOST:
-            if fresh:
-                if landed:
-                    self.event(Event.LANDED)
-                elif tel.flight_mode in OUR_MODES or self.shadow:
-                    self.event(Event.LINK_BACK)
-                else:
-                    log.warning("mode_changed_during_link_loss", mode=tel.flight_mode)
-                    self.event(Event.PILOT_OVERRIDE)
-            return
-        if link_lost:
-            self.event(Event.LINK_LOST)
-            return
-        if not fresh:
-            return  # one stale tick: wait for the next before calling it a loss
-        if landed and state is not State.TAKING_OFF:
-            self.event(Event.LANDED)
-            return
-        gps_ok = self._gps_ok(now_s)
-        if gps_ok:
-            if self._gps_good_since is None:
-                self._gps_good_since = now_s
-        else:
-            self._gps_good_since = None
-        if state is State.GPS_HOLD:
-            if gps_ok and now_s - self._gps_good_since >= GPS_RECOVER_S:
-                self.event(Event.GPS_OK)
-                return
-        elif not gps_ok and state in (State.TAKING_OFF, State.AVOIDING):
-            log.warning("gps_bad", fix=tel.gps_fix, satellites=tel.satellites, h_acc_m=tel.gps_h_acc_m,
-                        position_ok=tel.global_position_ok)
-            self.event(Event.GPS_BAD)
-            return
-        if self.shadow:
-            return  # the pilot flies; modes are theirs
-        if state is State.PILOT:
-            if tel.flight_mode == "OFFBOARD":
-                self.event(Event.PILOT_HANDBACK)
-            return
-        expected = EXPECTED_MODES.get(state)
-        if expected is None:
-            return
-        if tel.flight_mode in expected:
-            self._mode_settled = True
-            return
-        if state is State.TAKING_OFF and not self._takeoff_sent:
-            return  # still arming in the start-up mode
-        if self._mode_settled or now_s - self.state_since_s > MODE_SETTLE_S:
-            log.warning("pilot_override", mode=tel.flight_mode, state=state.value)
-            self.event(Event.PILOT_OVERRIDE)
+        snap = self._snapshot(now_s, lateness, fired)
+        state, before = self.state, self.observer
+        events, self.observer = observe(snap, state, before, self.rules, now_s)
+        for event in events:
+            self._explain(event, state, snap, found_airborne(snap, state, before))
+            self.event(event)
 
-    def _decide_start(self) -> None:
-        """READY: take off, pick up a vehicle already airborne, or wait for the pilot.
-
-        Restart safety: a vehicle found armed and in the air is never armed or taken off
-        again and never landed; in GUIDED it holds (or resumes, ``on_restart: resume``), in
-        any other mode it is the pilot's. A takeoff happens only from the first decision,
-        on the ground and disarmed: never after a landing, never over a pilot's arming.
-        """
-        tel = self.vehicle.telemetry
-        first, self._first_decision = self._first_decision, False
-        airborne = tel.armed and tel.in_air
-        if first and airborne:
-            self._found_airborne = True
-            log.info("found_airborne", on_restart=self.cfg.safety.on_restart, mode=tel.flight_mode)
-            if tel.flight_mode == "OFFBOARD" or self.shadow:
-                if self.cfg.safety.on_restart == "resume" or self.shadow:
-                    self.progress = self._load_progress()
-                    log.info("resuming_mission", waypoint=self.progress.index)
-                    self.event(Event.AIRBORNE_RESUME)
-                else:
-                    self.event(Event.AIRBORNE)
+    def _explain(self, event: Event, state: State, snap: TelemetrySnapshot, restarted_in_flight: bool) -> None:
+        """Log why an observed event fired, and do what must precede its transition."""
+        if event is Event.GPS_OK and state is State.WAITING_GPS and self.origin is None:
+            self._set_origin()
+        elif event is Event.FAULT and snap.watchdog_fired:
+            self.gcs.failsafe_reason = f"loop stall, watchdog {self.watchdog.last_silence_s:.1f}s"
+        elif event is Event.GPS_BAD and state in (State.TAKING_OFF, State.AVOIDING):
+            log.warning("gps_bad", fix=snap.gps_fix, satellites=snap.satellites, h_acc_m=snap.gps_h_acc_m,
+                        position_ok=snap.global_position_ok)
+        elif event is Event.PILOT_OVERRIDE:
+            if state is State.LINK_LOST:
+                log.warning("mode_changed_during_link_loss", mode=snap.flight_mode)
             else:
-                self.event(Event.AIRBORNE_PILOT)
-            return
-        if first and self.cfg.mission.takeoff and not self.shadow and not tel.armed and not tel.in_air:
-            self.event(Event.START)
-            return
-        # The pilot takes off; we take over once airborne in GUIDED (or shadow it).
-        if airborne and (self.shadow or tel.flight_mode == "OFFBOARD"):
-            self.event(Event.AIRBORNE_RESUME)
+                log.warning("pilot_override", mode=snap.flight_mode, state=state.value)
+        elif restarted_in_flight and event in (Event.AIRBORNE, Event.AIRBORNE_RESUME, Event.AIRBORNE_PILOT):
+            log.info("found_airborne", on_restart=self.cfg.safety.on_restart, mode=snap.flight_mode)
+            if event is Event.AIRBORNE_RESUME:
+                self.progress = self._load_progress()
+                log.info("resuming_mission", waypoint=self.progress.index)
 
     def _all_counters(self) -> dict[str, int]:
         out = dict(self.counters)

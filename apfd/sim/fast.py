@@ -10,7 +10,8 @@ Per vehicle, on one simulated clock (no wall clock anywhere):
   :class:`apfd.core.neighbors.NeighborTable` (age = now - local receive time, expiry, replay
   window), with the scenario's loss, delay, duplication and reordering;
 * the control tick at 10 Hz: exactly :func:`apfd.core.tick.step`, with the inputs the daemon
-  builds (neighbours sorted by sender id, as ``NeighborTable.snapshot`` gives them); its
+  builds (neighbours sorted by sender id, as ``NeighborTable.snapshot`` gives them, each
+  made by :func:`apfd.core.neighborhood.neighbor_state` as the daemon's are); its
   command goes to :func:`apfd.sim.model.set_velocity_setpoint`; when the mission is done
   the vehicle is put in LAND and the run ends for it at touchdown (LAND disarms);
 * the flight sequence of a stack run: every vehicle is airborne and hovering at its start
@@ -56,6 +57,7 @@ from apfd.core import tick
 from apfd.core.apf import ApfParams, ControllerMemory, Target
 from apfd.config import ApfConfig, BeaconConfig, MissionConfig
 from apfd.core.mission import Mission, Progress
+from apfd.core.neighborhood import neighbor_kind, neighbor_state
 from apfd.core.neighbors import NeighborTable
 from apfd.sim import model
 from apfd.sim.model import Mode
@@ -376,7 +378,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
     for v in vehicles:
         v.sample_telemetry()
     # What a receiver learns from the beacon's PILOT ("not avoiding") flag, as the daemon does.
-    kind_of = {v.id: "beacon" if v.avoid and not v.hover else "noncoop" for v in vehicles}
+    kind_of = {v.id: neighbor_kind(not_avoiding=not v.avoid or v.hover) for v in vehicles}
     delay_max_s = f.beacon_delay_s + (REORDER_DELAY_S[1] if f.beacon_reorder > 0 else 0.0)
     deliver_r2 = deliver_r * deliver_r
     cell_m = deliver_r + 2.0 * speed_bound * GRID_STEPS * DT_S * 2.0 if cut_on else math.inf
@@ -497,8 +499,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
                         if dn * dn + de * de >= reach * reach and (keep is None or b.sender_id not in keep):
                             n_cut += 1
                             continue
-                    out.append(NeighborState(b.sender_id, b.north_m, b.east_m, b.down_m, b.vn_m_s, b.ve_m_s, b.vd_m_s,
-                                             age, kind_of[b.sender_id]))
+                    out.append(neighbor_state(b, age, kind_of[b.sender_id]))
                 counters["neighbors_passed"] += len(out)
                 counters["neighbors_cut"] += n_cut
                 neighbors = tuple(out)
