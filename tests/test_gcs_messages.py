@@ -34,7 +34,10 @@ def test_texts_are_cut_to_50_and_kept_ascii():
     assert st.failsafe("é").text == "apfd: FAILSAFE, holding: ?"
     with pytest.raises(ValueError):
         st.Message(S.INFO, "no prefix")
-    assert st.avoidance_start(65535, 123.4, -12.345).text == "apfd: avoiding 65535 at 123m, closing -12.3m/s"
+    assert st.avoidance_start(65535, 123.4, -12.345).text == "apfd: avoiding 65535 at 123m closing -12.3m/s"
+    # ADS-B traffic by its ICAO address; the longest text still fits
+    m = st.avoidance_start(adsb.ADSB_ID_BASE + 0x4CA123, 999.4, -99.94)
+    assert m.text == "apfd: avoiding ADSB4CA123 at 999m closing -99.9m/s" and len(m.text) == 50
     assert st.id_conflict(7).severity is S.ERROR
     assert st.mode_start("shadow").text == "apfd: shadow mode: computes, sends no commands"
     assert st.stopped(0).severity is S.NOTICE and st.stopped(1).severity is S.ERROR
@@ -51,7 +54,7 @@ def test_manoeuvre_start_names_the_closest_gated_neighbour_and_the_end_waits():
     assert tr.update(0.0, own, [far, near], set()) == []
     (m,) = tr.update(0.1, own, [far, near], {4, 9})
     # 9 is 50 m away, 4 is 60 m: 9 is named; closing 10 m/s x cos(angle) = 10 * 30/50 = 6
-    assert m.text == "apfd: avoiding 9 at 50m, closing 6.0m/s" and m.severity is S.WARNING
+    assert m.text == "apfd: avoiding 9 at 50m closing 6.0m/s" and m.severity is S.WARNING
     assert tr.update(0.2, own, [_nb(9, 20.0, 10.0)], {9}) == []  # same manoeuvre
     assert tr.update(0.3, own, [_nb(9, 25.0, 10.0)], set()) == []  # gate off for a tick: not over yet
     assert tr.update(0.5, own, [_nb(9, 25.0, 10.0)], {9}) == []
@@ -74,10 +77,10 @@ def test_outbox_rate_limit_priority_and_collapsed_repeats():
     # the same text again within the window: counted, not sent; then one "(+N)" line
     for k in range(5):
         box.offer(st.avoidance_start(3, 20.0, 2.0), 1.0 + k)
-    assert [m.text for m in box.due(6.0)] == ["apfd: avoiding 3 at 20m, closing 2.0m/s"]
+    assert [m.text for m in box.due(6.0)] == ["apfd: avoiding 3 at 20m closing 2.0m/s"]
     assert box.due(9.0) == [] and box.collapsed == 4
     (summary,) = box.due(11.0)
-    assert summary.text == "apfd: avoiding 3 at 20m, closing 2.0m/s (+4)" and summary.severity is S.WARNING
+    assert summary.text == "apfd: avoiding 3 at 20m closing 2.0m/s (+4)" and summary.severity is S.WARNING
     box.offer(st.avoidance_start(3, 20.0, 2.0), 12.0)  # after the window: a new one
     assert len(box.due(12.0)) == 1
 
@@ -168,7 +171,7 @@ async def test_reporter_sends_texts_and_traffic_and_its_last_words():
     b = Beacon(5, 1, 1, 0, 39.4816, -0.3462, 40.0, (-3.0, 0.0, 0.0))
     rep.tick(0.0, own, [nb], diag, [(b, 0.2)])
     await rep.pump()
-    assert v.texts == [(2, "apfd: FAILSAFE, holding: hold failed"), (4, "apfd: avoiding 5 at 30m, closing 6.0m/s"),
+    assert v.texts == [(2, "apfd: FAILSAFE, holding: hold failed"), (4, "apfd: avoiding 5 at 30m closing 6.0m/s"),
                        (6, "apfd: taking_off (start)")]
     assert [(m, f["ICAO_address"], f["callsign"]) for m, f in v.mavlink] == [("ADSB_VEHICLE", 0xF10005, "APFD5")]
     clock[0] = 0.5

@@ -22,10 +22,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Collection, Final, Sequence
 
+from apfd.core.adsb import ADSB_ID_BASE
 from apfd.core.state import NeighborState, OwnState
 
 __all__ = ["Severity", "Message", "MAX_CHARS", "PREFIX", "state_change", "failsafe", "avoidance_start",
-           "avoidance_end", "id_conflict", "mode_start", "stopped", "ManoeuvreTracker", "Outbox"]
+           "avoidance_end", "neighbor_name", "id_conflict", "mode_start", "stopped", "ManoeuvreTracker", "Outbox"]
 
 MAX_CHARS: Final = 50  # STATUSTEXT.text is char[50]
 PREFIX: Final = "apfd: "
@@ -78,13 +79,21 @@ def failsafe(reason: str) -> Message:
     return _msg(Severity.CRITICAL, f"FAILSAFE, holding: {reason}")
 
 
+def neighbor_name(sender_id: int) -> str:
+    """A beacon neighbour by its id, ADS-B traffic as ``ADSB`` and its ICAO address in hex."""
+    if sender_id >= ADSB_ID_BASE:
+        return f"ADSB{sender_id - ADSB_ID_BASE:06X}"
+    return str(sender_id)
+
+
 def avoidance_start(neighbor_id: int, distance_m: float, closing_m_s: float) -> Message:
-    """``apfd: avoiding 3 at 23m, closing 4.1m/s``."""
-    return _msg(Severity.WARNING, f"avoiding {neighbor_id} at {distance_m:.0f}m, closing {closing_m_s:.1f}m/s")
+    """``apfd: avoiding 3 at 23m closing 4.1m/s`` (fits 50 characters for any neighbour)."""
+    return _msg(Severity.WARNING, f"avoiding {neighbor_name(neighbor_id)} at {distance_m:.0f}m "
+                                  f"closing {closing_m_s:.1f}m/s")
 
 
 def avoidance_end(neighbor_id: int, closest_m: float) -> Message:
-    return _msg(Severity.INFO, f"clear of {neighbor_id}, closest {closest_m:.1f}m")
+    return _msg(Severity.INFO, f"clear of {neighbor_name(neighbor_id)}, closest {closest_m:.1f}m")
 
 
 def id_conflict(sender_id: int) -> Message:
