@@ -106,7 +106,7 @@ def test_counterfactual_replay_changes_the_commands(stack_logs, tmp_path, capsys
 def test_counterfactual_alpha_and_preset(stack_logs):
     (run,) = flights.group_logs(stack_logs[:1])
     rec = flights.recorded_params(run.start)
-    a = flights.replay_run(run, flights.counterfactual_params(rec, ["apf.alpha=0.08"]))
+    a = flights.replay_run(run, flights.counterfactual_params(rec, ["apf.alpha=0.06"]))
     assert a.cf_changed_ticks > 0 and a.cf_max_diff_m_s > 0.1
     # same neighbours gated in (alpha only scales the repulsion), different commands
     assert a.cf_avoiding_ticks == a.rec_avoiding_ticks
@@ -207,7 +207,7 @@ def test_rotated_parts_are_one_run(stack_logs, tmp_path, capsys):
 def test_plots_and_csv(stack_logs, tmp_path, capsys):
     plots = tmp_path / "plots"
     csv_path = tmp_path / "ticks.csv"
-    rc, _, _ = _run([*map(str, stack_logs), "--set", "apf.alpha=0.08", "--plot", str(plots),
+    rc, _, _ = _run([*map(str, stack_logs), "--set", "apf.alpha=0.06", "--plot", str(plots),
                      "--csv", str(csv_path), "--no-progress"], capsys)
     assert rc == 0
     names = sorted(p.name for p in plots.glob("*.png"))
@@ -307,7 +307,7 @@ def test_several_vehicles_and_restarts_are_separate_runs(tmp_path, capsys):
 @pytest.mark.parametrize("setting, message", [
     ("apf.v_max=-3", "apf.v_max = -3: expected a number > 0"),
     ("apf.preset=fancy", "apf.preset = 'fancy': expected one of"),
-    ("apf.overrides.nope=1", "unknown controller parameter(s) ['nope']"),
+    ("apf.overrides.nope=1", "apf.overrides.nope: unknown controller parameter"),
     ("apf.overrides.tie_break=3", "apf.overrides.tie_break = 3: expected true or false"),
     ("apf.tim_to_react=3", "apf.tim_to_react: unknown key"),
     ("apf.rate_hz=20", "tick rate cannot change"),
@@ -335,7 +335,7 @@ def test_preset_switch_keeps_the_flights_explicit_values(tmp_path):
 def test_json_shape(tmp_path, capsys):
     p = write_synthetic_log(tmp_path, n_ticks=50)
     out = tmp_path / "s.json"
-    rc, _, _ = _run([str(p), "--set", "apf.alpha=0.08", "--json", str(out), "--no-progress"], capsys)
+    rc, _, _ = _run([str(p), "--set", "apf.alpha=0.06", "--json", str(out), "--no-progress"], capsys)
     doc = json.loads(out.read_text())
     assert rc == 0 and set(doc) >= {"tool", "source", "set", "bit_exact", "runs"}
     r = doc["runs"][0]

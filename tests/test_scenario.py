@@ -85,7 +85,7 @@ vehicles:
     msgs = problems(tmp_path, text)
     joined = "\n".join(msgs)
     assert "vehicles[0].id = 'x'" in joined and "0..65535" in joined
-    assert "vehicles[1].start" in joined and "north and east" in joined
+    assert "vehicles[1].start.east: missing: expected a number" in joined  # names the missing key
     assert "vehicles[2].waypoints" in joined and "non-empty" in joined
     assert "vehicles[3].v_max = -1" in joined
     assert "vehicles[3].avoid = 'maybe'" in joined and "true or false" in joined

@@ -75,16 +75,41 @@ def start_problems(cfg: config_mod.Config) -> list[str]:
         keys.load_keyring(b.key_file, b.key_id, b.previous_key_file, b.previous_key_id, b.require_key)
     except (keys.KeyFileError, ValueError) as exc:
         problems.append(str(exc))
-    # Prove the nearest existing directory on the way to log.dir takes a file (a probe that
-    # is removed again), so the check creates nothing; os.access would say yes to root.
+
+    def takes_a_file(directory: Path) -> str | None:
+        # A probe file that is removed again, so the check creates nothing; os.access would
+        # say yes to root on a read-only mount.
+        try:
+            fd, probe = tempfile.mkstemp(prefix=".apfd-check-", dir=directory)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            return f"{directory}: {exc.strerror or exc}"
+        return None
+
+    # The daemon creates log.dir and its parents: the nearest existing one must take a file.
     log_dir = Path(cfg.log.dir).absolute()
     existing = next((p for p in (log_dir, *log_dir.parents) if p.exists()), Path("/"))
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".apfd-check-", dir=existing)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        problems.append(f"log.dir {cfg.log.dir!r} is not writable ({existing}: {exc.strerror or exc})")
+    if (why := takes_a_file(existing)) is not None:
+        problems.append(f"log.dir {cfg.log.dir!r} is not writable ({why})")
+    # The epoch counter is rewritten (temporary file + rename) in its own directory at every start.
+    if b.epoch_file:
+        epoch = Path(b.epoch_file).absolute()
+        if epoch.is_dir():
+            problems.append(f"beacon.epoch_file {b.epoch_file!r} is a directory")
+        elif not epoch.parent.is_dir():
+            problems.append(f"beacon.epoch_file {b.epoch_file!r}: directory {epoch.parent} does not exist")
+        elif (why := takes_a_file(epoch.parent)) is not None:
+            problems.append(f"beacon.epoch_file {b.epoch_file!r} is not writable ({why})")
+    # The beacon socket binds to the interface's address: it must be one of this machine's.
+    if b.interface != "0.0.0.0":
+        import socket
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.bind((b.interface, 0))
+        except OSError as exc:
+            problems.append(f"beacon.interface {b.interface!r} is not an address of this machine "
+                            f"({exc.strerror or exc})")
     return problems
 
 

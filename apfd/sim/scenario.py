@@ -37,58 +37,66 @@ by position (``vehicles.0.waypoints.0.north=300``).
 
 from __future__ import annotations
 
-import copy
-
 import dataclasses
 import math
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from apfd.config import (ALTITUDE_M, APF_PARAMS, ConfigError, Range, apply_set, build, check_apf_values, check_params,
+                         non_negative, opt, positive, read_yaml, show)
 from apfd.core.apf import ApfParams
-from apfd.config import ConfigError, read_yaml
 from apfd.core.presets import PRESETS, make_params
 
 __all__ = ["Point", "Faults", "VehicleSpec", "Circle", "Scenario", "load", "from_dict",
            "apply_overrides", "ConfigError"]
 
 DEFAULT_PRESET = "paper"  # scenario files reproduce the paper unless they say otherwise
+COORDINATE_M = Range(-1e5, 1e5, "m from the origin, |x| <= 100 km")
+PROBABILITY = Range(0.0, 1.0, "probability")
 
 
 @dataclass(frozen=True, slots=True)
 class Point:
     """A horizontal position, metres north and east of the scenario origin."""
 
-    north: float
-    east: float
+    north: float = opt(check=COORDINATE_M)
+    east: float = opt(check=COORDINATE_M)
 
 
 @dataclass(frozen=True, slots=True)
 class Faults:
     """What goes wrong, for every vehicle alike."""
 
-    gps_error_m: float = 0.0  # GPS error radius (wandering offset, see apfd.sim.model)
-    beacon_loss: float = 0.0  # probability that one beacon misses one receiver
-    beacon_delay_s: float = 0.0  # every beacon arrives this much later
-    beacon_duplicate: float = 0.0  # probability that a beacon arrives twice
-    beacon_reorder: float = 0.0  # probability that a beacon is held back 0.2-0.5 s
-    clock_offset_s: float = 0.0  # senders' timestamp clocks differ by +-this (alternating)
+    gps_error_m: float = opt(0.0, non_negative(25.0, "m"), doc="GPS error radius (wandering offset, apfd.sim.model)")
+    beacon_loss: float = opt(0.0, Range(0.0, 0.999, "probability < 1"),
+                             doc="probability that one beacon misses one receiver")
+    beacon_delay_s: float = opt(0.0, non_negative(2.0, "s"), doc="every beacon arrives this much later")
+    beacon_duplicate: float = opt(0.0, PROBABILITY, doc="probability that a beacon arrives twice")
+    beacon_reorder: float = opt(0.0, PROBABILITY, doc="probability that a beacon is held back 0.2-0.5 s")
+    clock_offset_s: float = opt(0.0, Range(-3600.0, 3600.0, "s"),
+                                doc="senders' timestamp clocks differ by +-this (alternating)")
 
 
 @dataclass(frozen=True, slots=True)
 class VehicleSpec:
-    id: int
-    start: Point
-    waypoints: tuple[Point, ...]
-    v_max: float | None = None  # per-vehicle override of apf.v_max
-    avoid: bool = True
-    hover: bool = False
-    altitude_m: float | None = None  # mission altitude (None: the scenario's altitude_m)
-    start_altitude_m: float | None = None  # airborne here at the start (None: the mission altitude)
-    start_delay_s: float = 0.0  # hovers at its start this long before setting off
+    id: int = opt(check=Range(0, 65535, "the beacon sender id"))
+    start: Point = opt(doc="where it takes off")
+    waypoints: tuple[Point, ...] = opt((), doc="its route (none for a hovering vehicle)")
+    v_max: float | None = opt(None, APF_PARAMS["v_max"],
+                              doc="per-vehicle override of apf.v_max")
+    avoid: bool = opt(True, doc="false: flies its route ignoring everyone (it still beacons)")
+    hover: bool = opt(False, doc="holds its start for the whole run, beaconing")
+    altitude_m: float | None = opt(None, ALTITUDE_M, doc="mission altitude (None: the scenario's altitude_m)")
+    start_altitude_m: float | None = opt(None, ALTITUDE_M, doc="airborne here at the start (None: the mission altitude)")
+    start_delay_s: float = opt(0.0, non_negative(3600.0, "s"), doc="hovers at its start this long before setting off")
+
+    def validate(self) -> list[tuple[str, str]]:
+        if self.hover and self.waypoints:
+            return [("waypoints", "expected no waypoints for a hovering vehicle (hover: true)")]
+        if not self.hover and not self.waypoints:
+            return [("waypoints", "expected a non-empty list of {north, east} (or hover: true)")]
+        return []
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,10 +107,10 @@ class Circle:
     so one file scales from 2 to 256 vehicles (``--set circle.n=256``).
     """
 
-    n: int
-    radius_m: float = 200.0
-    min_spacing_m: float = 40.0
-    center: Point = Point(0.0, 0.0)
+    n: int = opt(check=Range(1, 4096, "number of vehicles"))
+    radius_m: float = opt(200.0, positive(1e4, "m"))
+    min_spacing_m: float = opt(40.0, non_negative(1000.0, "m"))
+    center: Point = opt(Point(0.0, 0.0))
 
     def effective_radius_m(self) -> float:
         if self.n < 2:
@@ -122,6 +130,36 @@ class Circle:
                 waypoints=(Point(self.center.north - r * c, self.center.east - r * s),),
             ))
         return tuple(out)
+
+
+@dataclass(frozen=True, slots=True)
+class Origin:
+    lat: float = opt(39.4816, Range(-90, 90, "degrees"), "a latitude in degrees -90..90")
+    lon: float = opt(-0.3462, Range(-180, 180, "degrees"), "a longitude in degrees -180..180")
+    alt_m: float = opt(0.0, Range(-500, 9000, "m AMSL"))
+
+
+@dataclass(frozen=True)
+class ScenarioFile:
+    """A scenario file's keys: the model :func:`from_dict` validates before building a Scenario."""
+
+    name: str | None = opt(None, lambda v: bool(v.strip()), "a non-empty string")
+    description: str = opt("", doc="free text for reports")
+    origin: Origin = opt(Origin(), doc="geodetic origin of the local north/east frame")
+    altitude_m: float = opt(10.0, ALTITUDE_M)
+    apf: dict[str, Any] = opt({}, doc="any ApfParams field, plus preset, for every vehicle")
+    faults: Faults = opt(Faults())
+    separation_m: float = opt(15.0, positive(1000.0, "m"), doc="below this is a loss of separation")
+    max_time_s: float | None = opt(None, positive(1e6, "s, or null"), doc="simulated-time limit (default: derived)")
+    vehicles: tuple[VehicleSpec, ...] | None = opt(None)
+    circle: Circle | None = opt(None)
+
+    def validate(self) -> list[tuple[str, str]]:
+        if self.circle is not None and self.vehicles is not None:
+            return [("circle", "give either vehicles or circle, not both")]
+        if self.circle is None and not self.vehicles:
+            return [("vehicles", "expected a non-empty list of vehicles (or a circle: section)")]
+        return []
 
 
 @dataclass(frozen=True)
@@ -175,184 +213,22 @@ class Scenario:
 
 
 # --------------------------------------------------------------------------------------
-# Validation
+# Validation: the model (apfd.config), then the rules between vehicles
 
-_TOP_KEYS = ("name", "description", "origin", "altitude_m", "apf", "faults", "vehicles", "circle",
-             "separation_m", "max_time_s")
-_VEHICLE_KEYS = ("id", "start", "waypoints", "v_max", "avoid", "hover", "altitude_m", "start_altitude_m",
-                 "start_delay_s")
-_FAULT_CHECKS: dict[str, tuple[Any, str]] = {
-    "gps_error_m": (lambda v: 0.0 <= v <= 25.0, "a number 0..25 (m)"),
-    "beacon_loss": (lambda v: 0.0 <= v < 1.0, "a probability 0 <= p < 1"),
-    "beacon_delay_s": (lambda v: 0.0 <= v <= 2.0, "a number 0..2 (s)"),
-    "beacon_duplicate": (lambda v: 0.0 <= v <= 1.0, "a probability 0..1"),
-    "beacon_reorder": (lambda v: 0.0 <= v <= 1.0, "a probability 0..1"),
-    "clock_offset_s": (lambda v: abs(v) <= 3600.0, "a number -3600..3600 (s)"),
-}
-
-
-class _Problems:
-    def __init__(self, where: str) -> None:
-        self.where = where
-        self.items: list[str] = []
-
-    def bad(self, path: str, value: Any, expect: str) -> None:
-        self.items.append(f"{self.where}: {path} = {value!r}: expected {expect}")
-
-    def note(self, path: str, text: str) -> None:
-        self.items.append(f"{self.where}: {path}: {text}")
-
-
-def _number(p: _Problems, raw: dict, key: str, path: str, default: Any, check=None,
-            expect: str = "a finite number", allow_none: bool = False) -> Any:
-    if key not in raw:
-        return default
-    v = raw[key]
-    if v is None and allow_none:
-        return None
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        p.bad(path, v, expect)
-        return default
-    if check is not None and not check(v):
-        p.bad(path, v, expect)
-        return default
-    return float(v)
-
-
-def _mapping(p: _Problems, raw: Any, path: str, known: tuple[str, ...]) -> dict:
-    if raw is None:
-        return {}
+def _apf(raw: Any, where: str, problems: list[str]) -> dict[str, Any]:
+    """A scenario's ``apf``: ``preset`` plus controller parameters, checked as apf.overrides are."""
     if not isinstance(raw, dict):
-        p.bad(path, raw, "a mapping")
+        problems.append(f"{where}: apf = {show(raw)}: expected a mapping of controller parameters "
+                        "(any ApfParams field, plus preset)")
         return {}
-    for key in raw:
-        if key not in known:
-            p.note(f"{path}.{key}" if path else str(key), f"unknown key (known here: {', '.join(known)})")
-    return raw
-
-
-def _point(p: _Problems, raw: Any, path: str) -> Point | None:
-    if not isinstance(raw, dict):
-        p.bad(path, raw, "a mapping {north: N, east: E} (metres from the origin)")
-        return None
-    m = _mapping(p, raw, path, ("north", "east"))
-    if "north" not in m or "east" not in m:
-        p.bad(path, raw, "both north and east (metres from the origin)")
-        return None
-    before = len(p.items)
-    n = _number(p, m, "north", f"{path}.north", 0.0, lambda v: abs(v) <= 1e6, "a number of metres, |x| <= 1e6")
-    e = _number(p, m, "east", f"{path}.east", 0.0, lambda v: abs(v) <= 1e6, "a number of metres, |x| <= 1e6")
-    return None if len(p.items) > before else Point(n, e)
-
-
-def _apf(p: _Problems, raw: Any) -> dict[str, Any]:
-    if raw is None:
-        return {}
-    if not isinstance(raw, dict):
-        p.bad("apf", raw, "a mapping of controller parameters (any ApfParams field, plus preset)")
-        return {}
-    hints = typing.get_type_hints(ApfParams)
-    out: dict[str, Any] = {}
-    for key, v in raw.items():
-        path = f"apf.{key}"
-        if key == "preset":
-            if v not in PRESETS:
-                p.bad(path, v, f"one of {sorted(PRESETS)}")
-            else:
-                out[key] = v
-            continue
-        if key not in hints:
-            p.note(path, f"unknown controller parameter (known: preset, {', '.join(sorted(h for h in hints if h != 'preset'))})")
-            continue
-        tp = hints[key]
-        if tp is bool:
-            if not isinstance(v, bool):
-                p.bad(path, v, "true or false")
-                continue
-        elif tp is float:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                p.bad(path, v, "a finite number")
-                continue
-            v = float(v)
-            if v < 0:
-                p.bad(path, v, "a number >= 0")
-                continue
-        out[key] = v
-    if len(p.items) == 0:
-        try:
-            params = make_params(out.get("preset", DEFAULT_PRESET), {k: v for k, v in out.items() if k != "preset"})
-        except (ValueError, TypeError) as exc:
-            p.note("apf", str(exc))
+    values = {k: v for k, v in raw.items() if k != "preset"}
+    out = check_apf_values(values, "apf", where, problems)
+    if "preset" in raw:
+        if raw["preset"] not in PRESETS:
+            problems.append(f"{where}: apf.preset = {show(raw['preset'])}: expected one of {sorted(PRESETS)}")
             return out
-        for key in ("v_max", "d0", "alpha"):
-            if getattr(params, key) <= 0:
-                p.bad(f"apf.{key}", getattr(params, key), "a number > 0")
-        if params.ds >= params.d0:
-            p.bad("apf.ds", params.ds, f"less than apf.d0 ({params.d0})")
+        out["preset"] = raw["preset"]
     return out
-
-
-def _faults(p: _Problems, raw: Any) -> Faults:
-    m = _mapping(p, raw, "faults", tuple(_FAULT_CHECKS))
-    values = {}
-    for key, (check, expect) in _FAULT_CHECKS.items():
-        values[key] = _number(p, m, key, f"faults.{key}", getattr(Faults(), key), check, expect)
-    return Faults(**values)
-
-
-def _vehicle(p: _Problems, raw: Any, path: str) -> VehicleSpec | None:
-    if not isinstance(raw, dict):
-        p.bad(path, raw, "a mapping {id, start, waypoints, ...}")
-        return None
-    m = _mapping(p, raw, path, _VEHICLE_KEYS)
-    before = len(p.items)
-    vid = m.get("id")
-    if isinstance(vid, bool) or not isinstance(vid, int) or not 0 <= vid <= 65535:
-        p.bad(f"{path}.id", vid, "an integer 0..65535 (the beacon sender id)")
-    start = _point(p, m.get("start"), f"{path}.start")
-    hover = m.get("hover", False)
-    if not isinstance(hover, bool):
-        p.bad(f"{path}.hover", hover, "true or false")
-        hover = False
-    avoid = m.get("avoid", True)
-    if not isinstance(avoid, bool):
-        p.bad(f"{path}.avoid", avoid, "true or false")
-    raw_wps = m.get("waypoints", [] if hover else None)
-    wps: list[Point] = []
-    if not isinstance(raw_wps, list) or (not raw_wps and not hover):
-        p.bad(f"{path}.waypoints", raw_wps, "a non-empty list of {north, east} (or hover: true)")
-    else:
-        if hover and raw_wps:
-            p.bad(f"{path}.waypoints", raw_wps, "no waypoints for a hovering vehicle (hover: true)")
-        for i, w in enumerate(raw_wps):
-            pt = _point(p, w, f"{path}.waypoints[{i}]")
-            if pt is not None:
-                wps.append(pt)
-    v_max = _number(p, m, "v_max", f"{path}.v_max", None, lambda v: 0 < v <= 50, "a number 0 < v <= 50 (m/s)",
-                    allow_none=True)
-    alt = _number(p, m, "altitude_m", f"{path}.altitude_m", None, lambda v: 0 < v <= 500,
-                  "a number 0 < h <= 500 (m)", allow_none=True)
-    start_alt = _number(p, m, "start_altitude_m", f"{path}.start_altitude_m", None, lambda v: 0 < v <= 500,
-                        "a number 0 < h <= 500 (m)", allow_none=True)
-    delay = _number(p, m, "start_delay_s", f"{path}.start_delay_s", 0.0, lambda v: 0 <= v <= 3600,
-                    "a number 0..3600 (s)")
-    if len(p.items) > before:
-        return None
-    return VehicleSpec(vid, start, tuple(wps), v_max, avoid, hover, alt, start_alt, delay)
-
-
-def _circle(p: _Problems, raw: Any) -> Circle | None:
-    m = _mapping(p, raw, "circle", ("n", "radius_m", "min_spacing_m", "center"))
-    before = len(p.items)
-    n = m.get("n")
-    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 4096:
-        p.bad("circle.n", n, "an integer 1..4096 (number of vehicles)")
-    radius = _number(p, m, "radius_m", "circle.radius_m", 200.0, lambda v: v > 0, "a number > 0 (m)")
-    spacing = _number(p, m, "min_spacing_m", "circle.min_spacing_m", 40.0, lambda v: v >= 0, "a number >= 0 (m)")
-    center = _point(p, m["center"], "circle.center") if "center" in m else Point(0.0, 0.0)
-    if len(p.items) > before or center is None:
-        return None
-    return Circle(n, radius, spacing, center)
 
 
 def from_dict(raw: Any, where: str = "<scenario>", overrides: tuple[str, ...] = ()) -> Scenario:
@@ -361,57 +237,32 @@ def from_dict(raw: Any, where: str = "<scenario>", overrides: tuple[str, ...] = 
         raw = {}
     if not isinstance(raw, dict):
         raise ConfigError([f"{where}: expected a YAML mapping at the top level, got {type(raw).__name__}"])
-    p = _Problems(where)
-    raw = apply_overrides(raw, overrides, p)
-    top = _mapping(p, raw, "", _TOP_KEYS)
-    name = top.get("name", Path(where).stem if where != "<scenario>" else "scenario")
-    if not isinstance(name, str) or not name.strip():
-        p.bad("name", name, "a non-empty string")
-        name = "scenario"
-    description = top.get("description", "")
-    if not isinstance(description, str):
-        p.bad("description", description, "a string")
-        description = ""
-    om = _mapping(p, top.get("origin"), "origin", ("lat", "lon", "alt_m"))
-    lat = _number(p, om, "lat", "origin.lat", 39.4816, lambda v: -90 <= v <= 90, "a latitude in degrees -90..90")
-    lon = _number(p, om, "lon", "origin.lon", -0.3462, lambda v: -180 <= v <= 180, "a longitude in degrees -180..180")
-    alt = _number(p, om, "alt_m", "origin.alt_m", 0.0, lambda v: -500 <= v <= 9000, "a number -500..9000 (m AMSL)")
-    altitude = _number(p, top, "altitude_m", "altitude_m", 10.0, lambda v: 0 < v <= 500, "a number 0 < h <= 500 (m)")
-    separation = _number(p, top, "separation_m", "separation_m", 15.0, lambda v: v > 0, "a number > 0 (m)")
-    max_time = _number(p, top, "max_time_s", "max_time_s", None, lambda v: v > 0, "a number > 0 (s) or null",
-                       allow_none=True)
-    apf = _apf(p, top.get("apf"))
-    faults = _faults(p, top.get("faults"))
-
-    circle = None
-    vehicles: list[VehicleSpec] = []
-    if "circle" in top and "vehicles" in top:
-        p.note("circle", "give either vehicles or circle, not both")
-    elif "circle" in top:
-        circle = _circle(p, top["circle"])
-        if circle is not None:
-            vehicles = list(circle.vehicles())
-    else:
-        raw_v = top.get("vehicles")
-        if not isinstance(raw_v, list) or not raw_v:
-            p.bad("vehicles", raw_v, "a non-empty list of vehicles (or a circle: section)")
-        else:
-            for i, rv in enumerate(raw_v):
-                v = _vehicle(p, rv, f"vehicles[{i}]")
-                if v is not None:
-                    vehicles.append(v)
+    problems: list[str] = []
+    raw = apply_set(raw, overrides, problems)
+    spec = build(ScenarioFile, raw, "", problems, where)
+    apf = _apf(raw.get("apf", {}), where, problems)
+    if spec is None or problems:
+        raise ConfigError(problems)
+    vehicles = spec.circle.vehicles() if spec.circle is not None else spec.vehicles
+    preset = apf.get("preset", DEFAULT_PRESET)
+    over = {k: v for k, v in apf.items() if k != "preset"}
+    for v_max in sorted({v.v_max for v in vehicles if v.v_max is not None}) or [None]:
+        params = make_params(preset, over if v_max is None else {**over, "v_max": v_max})
+        problems += check_params(params, where)
     seen: set[int] = set()
     for v in vehicles:
         if v.id in seen:
-            p.bad("vehicles", v.id, "unique vehicle ids (this id appears twice)")
+            problems.append(f"{where}: vehicles = {v.id}: expected unique vehicle ids (this id appears twice)")
         seen.add(v.id)
-    if vehicles and all(v.hover for v in vehicles):
-        p.note("vehicles", "at least one vehicle must fly a route (all are hover: true)")
-    if p.items:
-        raise ConfigError(p.items)
-    return Scenario(name=name, vehicles=tuple(vehicles), origin=(lat, lon, alt), altitude_m=altitude,
-                    apf=apf, faults=faults, separation_m=separation, max_time_s=max_time,
-                    description=description, circle=circle, source=where)
+    if all(v.hover for v in vehicles):
+        problems.append(f"{where}: vehicles: at least one vehicle must fly a route (all are hover: true)")
+    if problems:
+        raise ConfigError(sorted(set(problems), key=problems.index))
+    name = spec.name or (Path(where).stem if where != "<scenario>" else "scenario")
+    o = spec.origin
+    return Scenario(name=name, vehicles=tuple(vehicles), origin=(o.lat, o.lon, o.alt_m),
+                    altitude_m=spec.altitude_m, apf=apf, faults=spec.faults, separation_m=spec.separation_m,
+                    max_time_s=spec.max_time_s, description=spec.description, circle=spec.circle, source=where)
 
 
 def load(path: str | Path, overrides: tuple[str, ...] = ()) -> Scenario:
@@ -419,79 +270,10 @@ def load(path: str | Path, overrides: tuple[str, ...] = ()) -> Scenario:
     return from_dict(read_yaml(path), str(path), overrides)
 
 
-# --------------------------------------------------------------------------------------
-# --set key.path=value
-
-def apply_overrides(raw: dict, overrides: tuple[str, ...] | list[str], problems: Any = None) -> dict:
-    """A deep copy of ``raw`` with each ``key.path=value`` applied (value parsed as YAML).
-
-    Path parts that are integers index lists (``vehicles.1.v_max=5``). Problems are
-    collected in ``problems`` (a :class:`_Problems`) or raised as ConfigError.
-    """
-    own = problems is None
-    p = problems if problems is not None else _Problems("--set")
-    out = copy.deepcopy(raw)
-    for assignment in overrides:
-        key_path, sep, text = assignment.partition("=")
-        if not sep or not key_path.strip():
-            p.items.append(f"--set {assignment!r}: expected key.path=value")
-            continue
-        try:
-            value = yaml.safe_load(text) if text.strip() else ""
-        except yaml.YAMLError as exc:
-            p.items.append(f"--set {assignment!r}: value is not valid YAML ({exc})")
-            continue
-        parts = key_path.strip().split(".")
-        node: Any = out
-        ok = True
-        for depth, part in enumerate(parts[:-1]):
-            here = ".".join(parts[:depth + 1])
-            if isinstance(node, list):
-                idx = _index(part, node)
-                if idx is None:
-                    p.items.append(f"--set {assignment!r}: {here}: no such item "
-                                   f"(a vehicle id, or a list position 0..{len(node) - 1})")
-                    ok = False
-                    break
-                node = node[idx]
-            elif isinstance(node, dict):
-                child = node.get(part)
-                if child is None:
-                    child = node[part] = {}
-                node = child
-            else:
-                ok = False
-                break
-            if not isinstance(node, (dict, list)):
-                p.items.append(f"--set {assignment!r}: {here} is not a section")
-                ok = False
-                break
-        if not ok:
-            continue
-        last = parts[-1]
-        if isinstance(node, list):
-            idx = _index(last, node)
-            if idx is None:
-                p.items.append(f"--set {assignment!r}: {key_path}: no such list item")
-                continue
-            node[idx] = value
-        else:
-            node[last] = value
-    if own and p.items:
-        raise ConfigError(p.items)
+def apply_overrides(raw: dict, overrides: tuple[str, ...] | list[str]) -> dict:
+    """A deep copy of ``raw`` with each ``key.path=value`` applied (:func:`apfd.config.apply_set`)."""
+    problems: list[str] = []
+    out = apply_set(raw, overrides, problems)
+    if problems:
+        raise ConfigError(problems)
     return out
-
-
-def _index(part: str, node: list) -> int | None:
-    """A list item by number: the vehicle with that ``id`` in a list of vehicles (items are
-    mappings with ids), else the position in the list."""
-    try:
-        idx = int(part)
-    except ValueError:
-        return None
-    if node and all(isinstance(item, dict) and "id" in item for item in node):
-        for pos, item in enumerate(node):
-            if item["id"] == idx:
-                return pos
-        return None
-    return idx if 0 <= idx < len(node) else None
