@@ -395,6 +395,11 @@ def assert_safe_command(params: ApfParams, own: OwnState, nb: NeighborState, tar
     (term,) = out.diagnostics.neighbors
     if params.min_radius_m >= params.ds:
         assert term.gated_in, term  # inside ds and inside the always-react radius
+    if params.evade_noncoop and nb.kind != "beacon":
+        # Feature 7 turns the repulsion across the relative track of a vehicle that does not
+        # avoid, on purpose: the command keeps its attraction towards it and steps sideways
+        # (docs/safety.md, "what the property does not cover").
+        return
     if term.gated_in:
         towards = (c.vn_m_s * rel[0] + c.ve_m_s * rel[1]) / horizontal
         # A tie-break turns the repulsion sideways by its angle: the command may then close
