@@ -112,8 +112,11 @@ def _window(pid: int, seconds: float, others: dict[str, int] | None = None) -> d
 
 def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s: float = 20.0,
         flood_rate: float = 20_000.0, counts: tuple[int, ...] = (0, 10, 100), preset: str = "safe",
-        progress: Callable[[str], None] = lambda s: None) -> dict:
-    """Fly one daemon through the phases; returns per-phase lateness, CPU and memory."""
+        progress: Callable[[str], None] = lambda s: None, profile_to: Path | None = None) -> dict:
+    """Fly one daemon through the phases; returns per-phase lateness, CPU and memory.
+
+    ``profile_to``: run the daemon under cProfile (its loop thread), stats written there at exit
+    (the profiler's own cost inflates every CPU figure of such a run)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     key_file = out_dir / "swarm.key"
     key_file.write_text(secrets.token_hex(32) + "\n")
@@ -135,7 +138,8 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
     cfg_path = out_dir / "apfd.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     ap, ready = _start_fakeap(mav_port, out_dir / "fakeap.log")
-    daemon = subprocess.Popen([sys.executable, "-m", "apfd", "--config", str(cfg_path)],
+    prof = ["-m", "cProfile", "-o", str(profile_to)] if profile_to is not None else []
+    daemon = subprocess.Popen([sys.executable, *prof, "-m", "apfd", "--config", str(cfg_path)],
                               stdout=open(out_dir / "apfd.log", "wb"), stderr=subprocess.STDOUT, env=_env())
     traffic: list[tuple[str, subprocess.Popen]] = []
     phases: list[dict] = []
@@ -236,3 +240,46 @@ def _sender_summary(proc: subprocess.Popen) -> dict:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
     return _summary(proc, 10.0)
+
+
+# The loop thread's work by what it serves (function, as cProfile names it: file suffix, name).
+PROFILE_PARTS = (
+    ("control tick (all of it)", "apfd/shell/daemon.py", "_control"),
+    ("  tick.step", "apfd/core/tick.py", "step"),
+    ("  flight-log record (write)", "apfd/shell/flightlog.py", "write"),
+    ("  neighbour snapshot", "apfd/shell/daemon.py", "_neighbors"),
+    ("  velocity setpoint (MAVSDK)", "apfd/shell/vehicle.py", "send_velocity"),
+    ("beacons in (read, verify, table)", "apfd/shell/transport.py", "_drain"),
+    ("beacons out (encode, sign, send)", "apfd/shell/daemon.py", "_beacon_send"),
+    ("MAVSDK telemetry callbacks", "apfd/shell/vehicle.py", "_pump"),
+    ("GCS messages (STATUSTEXT, ADS-B)", "apfd/shell/gcs.py", "run"),
+)
+
+
+def profile(out_dir: Path, window_s: float = 15.0, warmup_s: float = 3.0,
+            progress: Callable[[str], None] = lambda s: None) -> dict:
+    """One more flight under cProfile (idle, then 10 neighbours): where the loop thread's time
+    goes. Shares are of the profiled process's life (wall), so they read as shares of a core;
+    the profiler's own cost inflates them all alike."""
+    prof = out_dir / "daemon.prof"
+    run(out_dir, window_s=window_s, warmup_s=warmup_s, flood_s=0.5, flood_rate=10.0, counts=(0, 10),
+        progress=progress, profile_to=prof)
+    return profile_summary(prof)
+
+
+def profile_summary(prof: Path) -> dict:
+    import pstats
+
+    st = pstats.Stats(str(prof))
+    life_s = st.total_tt  # the loop thread's whole life, idle waits included
+    rows = []
+    for name, suffix, func in PROFILE_PARTS:
+        hits = [v for (f, _, fn), v in st.stats.items() if f.endswith(suffix) and fn == func]
+        calls = sum(v[1] for v in hits)
+        cum = sum(v[3] for v in hits)
+        rows.append({"part": name, "calls_per_s": calls / life_s, "core_share": cum / life_s,
+                     "us_per_call": cum / calls * 1e6 if calls else None})
+    waits = sum(v[2] for (_, _, fn), v in st.stats.items() if fn == "<method 'poll' of 'select.epoll' objects>")
+    loop = [v for (f, _, fn), v in st.stats.items() if f.endswith("asyncio/base_events.py") and fn == "_run_once"]
+    return {"life_s": life_s, "busy_share": (life_s - waits) / life_s, "loop_wakeups_per_s":
+            sum(v[1] for v in loop) / life_s, "rows": rows}

@@ -236,6 +236,14 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
                       "-" if r["min_separation_m"] is None else f"{r['min_separation_m']:.1f}",
                       f"limited to {r['time_limit_s']:g} s" if r["time_limit_s"] else
                       ("timed out" if r["timed_out"] else "complete")] for r in f["rows"]]))
+    prof = (d or {}).get("profile")
+    if prof:
+        out.append(("3d. Where the daemon's loop thread goes (cProfile: takeoff, idle, 10 neighbours)",
+                    ["part", "calls / s", "us per call", "share of a core"],
+                    [[r["part"], f"{r['calls_per_s']:.1f}", "-" if r["us_per_call"] is None else f"{r['us_per_call']:.0f}",
+                      _pct(r["core_share"], 2)] for r in prof["rows"]]
+                    + [["loop thread busy (all of the above and the event loop itself)",
+                        f"{prof['loop_wakeups_per_s']:.0f} wake-ups", "-", _pct(prof["busy_share"], 2)]]))
     if parts.get("batch"):
         from apfd.bench import batch
         out += batch.tables(parts["batch"])
@@ -285,6 +293,28 @@ def text(result: dict) -> str:
 
 # --- docs/performance.md ---------------------------------------------------------------------
 
+def run_of(result: dict) -> dict[str, Any]:
+    """Which run a part's figures come from (for reports merged from several runs)."""
+    m = result.get("machine", {})
+    return {"date_utc": m.get("date_utc"), "commit": m.get("commit"), "load_average_start": m.get("load_average_start"),
+            "quick": bool(result.get("quick"))}
+
+
+def _runs_lines(result: dict) -> list[str]:
+    runs = result.get("part_runs") or {}
+    distinct = {(r.get("date_utc"), r.get("commit")) for r in runs.values()}
+    if len(distinct) <= 1:
+        return []
+    lines = ["", "Merged from several runs (`tools/bench --only ... --merge OLD.json`): each part's figures come "
+             "from one run:", ""]
+    lines += _md_table(["part", "run (UTC)", "commit", "load average at its start", "its wall time"],
+                       [[name, r.get("date_utc") or "?", f"`{r.get('commit') or '?'}`",
+                         ", ".join(f"{x:.2f}" for x in r["load_average_start"]) if r.get("load_average_start") else "-",
+                         f"{r['wall_s'] / 60:.1f} min" if r.get("wall_s") else "-"]
+                        for name, r in runs.items()])
+    return lines
+
+
 def _machine_lines(m: dict) -> list[str]:
     lines = []
     st = m.get("stalls")
@@ -325,6 +355,7 @@ def markdown(result: dict) -> str:
         + f"; Linux {m['kernel']}; {m['implementation']} {m['python']}; mavsdk {m.get('mavsdk') or '?'}."
         + (f" Load average at the start: {la[0]:.2f}, {la[1]:.2f}, {la[2]:.2f}." if la else ""),
         *_machine_lines(m),
+        *_runs_lines(result),
         "",
         "Ratios throughout: share of the 100 ms tick period, share of one core, simulated seconds",
         "per wall second. Micro-benchmarks give the median of several timed batches and the best",
@@ -394,6 +425,11 @@ NOTES: dict[str, list[str]] = {
            "out, flight-log records, MAVSDK's Python callbacks); the other threads keep the process's",
            "name ('python'): MAVSDK's native threads, the flight log's fsync thread and the loop",
            "watchdog, summed. Resolution: one clock tick (10 ms) over the window."],
+    "3d": ["One more flight of the same daemon under cProfile (its asyncio thread; MAVSDK's native",
+           "threads are not seen, see 3c), over the process's life: cumulative time per part over the",
+           "life, so shares read as shares of one core, all inflated alike by the profiler. Indented",
+           "rows are inside the control tick. The rest of 'busy' is the event loop itself: one",
+           "wake-up per timer, datagram and MAVSDK callback."],
     "3b": ["Sent from one process with sendto in 1 ms batches; 'read by daemon' is the daemon's",
            "bad-tag drop counter (only the flood sends bad tags); the difference was dropped by the",
            "kernel (socket buffer full) before the daemon could read it."],
