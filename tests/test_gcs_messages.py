@@ -83,6 +83,12 @@ def test_outbox_rate_limit_priority_and_collapsed_repeats():
     assert summary.text == "apfd: avoiding 3 at 20m closing 2.0m/s (+4)" and summary.severity is S.WARNING
     box.offer(st.avoidance_start(3, 20.0, 2.0), 12.0)  # after the window: a new one
     assert len(box.due(12.0)) == 1
+    # the same event with other numbers is a repeat too: the latest one is in the (+N) line
+    box.offer(st.avoidance_start(3, 18.0, 2.5), 13.0)
+    box.offer(st.avoidance_end(3, 9.0), 13.5)
+    assert [m.text for m in box.due(14.0)] == ["apfd: clear of 3, closest 9.0m"]
+    (again,) = box.due(22.5)
+    assert again.text == "apfd: avoiding 3 at 18m closing 2.5m/s (+1)"
 
 
 def test_outbox_never_exceeds_its_rate_under_a_flood():

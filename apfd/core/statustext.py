@@ -11,8 +11,9 @@ stop, CRITICAL for a failsafe (the vehicle holds; the pilot should take over).
 
 Flooding is ruled out by :class:`Outbox`: a token bucket (``rate_per_s``, ``burst``), a
 bounded queue that sends the most severe first and drops the least severe when full, and
-repeats collapsed: the same text again within ``repeat_window_s`` is not sent but counted,
-and one line ``<text> (+N)`` says how often it came back once the window is over.
+repeats collapsed: the same message again within ``repeat_window_s`` (the same text, or the
+same event with other numbers: a manoeuvre against the same neighbour) is not sent but
+counted, and once the window is over one line, the latest text with ``(+N)``, says how often.
 """
 
 from __future__ import annotations
@@ -49,15 +50,16 @@ class Severity(enum.IntEnum):
 class Message:
     severity: Severity
     text: str  # with the prefix, at most MAX_CHARS characters, ASCII
+    topic: str = ""  # what repeats collapse by (the same event with other numbers); "" = the text
 
     def __post_init__(self) -> None:
         if not self.text.startswith(PREFIX) or len(self.text) > MAX_CHARS or not self.text.isascii():
             raise ValueError(f"STATUSTEXT {self.text!r}: expected ASCII, {PREFIX!r} first, <= {MAX_CHARS} chars")
 
 
-def _msg(severity: Severity, body: str) -> Message:
+def _msg(severity: Severity, body: str, topic: str = "") -> Message:
     text = PREFIX + body.encode("ascii", "replace").decode("ascii")
-    return Message(severity, text if len(text) <= MAX_CHARS else text[: MAX_CHARS - 1] + "~")
+    return Message(severity, text if len(text) <= MAX_CHARS else text[: MAX_CHARS - 1] + "~", topic)
 
 
 # Severity of entering each supervisor state (apfd.core.supervisor.State values).
@@ -89,11 +91,12 @@ def neighbor_name(sender_id: int) -> str:
 def avoidance_start(neighbor_id: int, distance_m: float, closing_m_s: float) -> Message:
     """``apfd: avoiding 3 at 23m closing 4.1m/s`` (fits 50 characters for any neighbour)."""
     return _msg(Severity.WARNING, f"avoiding {neighbor_name(neighbor_id)} at {distance_m:.0f}m "
-                                  f"closing {closing_m_s:.1f}m/s")
+                                  f"closing {closing_m_s:.1f}m/s", f"avoiding {neighbor_id}")
 
 
 def avoidance_end(neighbor_id: int, closest_m: float) -> Message:
-    return _msg(Severity.INFO, f"clear of {neighbor_name(neighbor_id)}, closest {closest_m:.1f}m")
+    return _msg(Severity.INFO, f"clear of {neighbor_name(neighbor_id)}, closest {closest_m:.1f}m",
+                f"clear of {neighbor_id}")
 
 
 def id_conflict(sender_id: int) -> Message:
@@ -167,17 +170,19 @@ class Outbox:
     collapsed: int = 0  # repeats not sent (counted into a "(+N)" line)
     _queue: list[tuple[int, int, Message]] = field(default_factory=list)  # (severity, order, message)
     _order: int = 0
-    _recent: dict[str, list] = field(default_factory=dict)  # text -> [window start, repeats, severity]
+    _recent: dict[str, list] = field(default_factory=dict)  # topic -> [window start, repeats, latest message]
     _tokens: float | None = None
     _tokens_t_s: float = 0.0
 
     def offer(self, message: Message, now_s: float) -> None:
-        seen = self._recent.get(message.text)
+        topic = message.topic or message.text
+        seen = self._recent.get(topic)
         if seen is not None and now_s - seen[0] < self.repeat_window_s:
             seen[1] += 1
+            seen[2] = message
             self.collapsed += 1
             return
-        self._recent[message.text] = [now_s, 0, message.severity]
+        self._recent[topic] = [now_s, 0, message]
         self._enqueue(message)
 
     def _enqueue(self, message: Message) -> None:
@@ -189,12 +194,12 @@ class Outbox:
 
     def due(self, now_s: float) -> list[Message]:
         """The messages to send now, most severe first."""
-        for text, (start_s, repeats, severity) in list(self._recent.items()):
+        for topic, (start_s, repeats, latest) in list(self._recent.items()):
             if now_s - start_s >= self.repeat_window_s:
-                del self._recent[text]
-                if repeats:
+                del self._recent[topic]
+                if repeats:  # the latest of the repeats, and how many there were
                     suffix = f" (+{repeats})"
-                    self._enqueue(Message(severity, text[: MAX_CHARS - len(suffix)] + suffix))
+                    self._enqueue(Message(latest.severity, latest.text[: MAX_CHARS - len(suffix)] + suffix))
         if self._tokens is None:
             self._tokens = float(self.burst)
         else:
