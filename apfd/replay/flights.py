@@ -131,17 +131,14 @@ def iter_records(run: RunLog, counts: ReadCounts,
                  on_bytes: Callable[[int], None] | None = None) -> Iterator[tuple[dict, Path, int]]:
     """(record, file, line number) for every complete record of the run, parts in order
     (read by :func:`apfd.shell.flightlog.read_numbered`: torn and garbled lines counted)."""
-    done = 0
     for lf in run.files:
-        counts.bytes_read = 0
-        for lineno, rec in flightlog.read_numbered(lf.path, counts):
+        for lineno, rec in flightlog.read_numbered(lf.path, counts):  # counts.bytes_read: the run's so far
             if on_bytes is not None and lineno % 256 == 0:
-                on_bytes(done + counts.bytes_read)
+                on_bytes(counts.bytes_read)
             if isinstance(rec, dict):
                 yield rec, lf.path, lineno
-        done += counts.bytes_read
     if on_bytes is not None:
-        on_bytes(done)
+        on_bytes(counts.bytes_read)
 
 
 # ---------------------------------------------------------------------------------------

@@ -143,7 +143,7 @@ class ReadCounts:
 
     torn_lines: int = 0  # incomplete last line (SIGKILL, power cut): skipped
     garbled_lines: int = 0  # a complete line that is not JSON: skipped
-    bytes_read: int = 0
+    bytes_read: int = 0  # by every read with these counts (several files: their sum)
 
 
 def read_numbered(path: str | Path, counts: ReadCounts | None = None) -> Iterator[tuple[int, Any]]:
