@@ -64,7 +64,8 @@ def state_time(records: list[dict], state: str, last: bool = False) -> float:
 # --- the table's failsafe rows (pure) ---------------------------------------------------
 
 def test_failsafe_rows_of_the_table():
-    off = {"land_at_end": True}
+    off = {"land_at_end": True, "resume_after_link_loss": False, "resume_after_pilot": False,
+           "resume_after_gps": False}
     assert next_state(State.AVOIDING, Event.GPS_BAD, off) is State.GPS_HOLD
     assert next_state(State.LINK_LOST, Event.PILOT_OVERRIDE, off) is State.PILOT
     assert next_state(State.LINK_LOST, Event.LANDED, off) is State.LANDED

@@ -1,6 +1,9 @@
 """The supervisor table: the happy path, every failsafe row, and guards."""
 
-from apfd.core.supervisor import ACTIONS, COMMANDING, TRANSITIONS, Event, State, next_state
+import pytest
+
+from apfd.core.supervisor import (ACTIONS, COMMANDING, GUARDED_FIRST, SWITCHES, TRANSITIONS, Event, State,
+                                  check_guards, next_state)
 
 ALL_OFF = {"land_at_end": True, "resume_after_link_loss": False, "resume_after_pilot": False,
            "resume_after_gps": False}
@@ -64,3 +67,21 @@ def test_only_avoiding_commands_and_every_state_has_an_action():
     assert COMMANDING == {State.AVOIDING}
     assert set(ACTIONS) == set(State)
     assert all(isinstance(k[0], State) and isinstance(k[1], Event) for k in TRANSITIONS)
+
+
+def test_every_guard_names_a_known_switch():
+    guards = {g for _, g in [*TRANSITIONS.values(), *GUARDED_FIRST.values()] if g is not None}
+    assert guards == SWITCHES
+    check_guards(TRANSITIONS, GUARDED_FIRST)
+
+
+def test_a_misspelt_guard_is_refused_not_read_as_off():
+    with pytest.raises(ValueError, match="resume_after_pilott"):
+        check_guards({(State.PILOT, Event.PILOT_HANDBACK): (State.AVOIDING, "resume_after_pilott")})
+
+
+def test_a_missing_switch_is_an_error_not_off():
+    with pytest.raises(KeyError):
+        next_state(State.PILOT, Event.PILOT_HANDBACK, {"land_at_end": True})
+    with pytest.raises(KeyError):
+        next_state(State.LINK_LOST, Event.LINK_BACK, {})

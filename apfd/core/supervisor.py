@@ -109,6 +109,21 @@ for _s in State:
     if _s is not S.STOPPED:
         TRANSITIONS[(_s, E.STOP)] = (S.STOPPED, None)
 
+# The config switches a guard may name (safety.resume_*, mission.land_at_end).
+SWITCHES = frozenset({"land_at_end", "resume_after_link_loss", "resume_after_pilot", "resume_after_gps"})
+
+
+def check_guards(*tables: dict[tuple[State, Event], tuple[State, str | None]]) -> None:
+    """Raise if a guard names no known switch: a typo would silently turn a resume off."""
+    for table in tables:
+        for (state, event), (_, guard) in table.items():
+            if guard is not None and guard not in SWITCHES:
+                raise ValueError(f"row ({state.value}, {event.value}): guard {guard!r} is not one of "
+                                 f"{sorted(SWITCHES)}")
+
+
+check_guards(TRANSITIONS, GUARDED_FIRST)
+
 # What the daemon does on entering a state.
 ACTIONS: dict[State, str] = {
     S.CONNECTING: "none",
@@ -131,14 +146,18 @@ COMMANDING = frozenset({S.AVOIDING})
 
 
 def next_state(state: State, event: Event, switches: dict[str, bool]) -> State | None:
-    """The state after ``event``, or None when the event changes nothing in this state."""
+    """The state after ``event``, or None when the event changes nothing in this state.
+
+    ``switches`` must hold every switch a guard of the matching rows names (KeyError if not):
+    a missing switch is a bug, never "off".
+    """
     guarded = GUARDED_FIRST.get((state, event))
-    if guarded is not None and switches.get(guarded[1], False):
+    if guarded is not None and switches[guarded[1]]:
         return guarded[0]
     row = TRANSITIONS.get((state, event))
     if row is None:
         return None
     target, guard = row
-    if guard is not None and not switches.get(guard, False):
+    if guard is not None and not switches[guard]:
         return None
     return target

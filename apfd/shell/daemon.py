@@ -44,12 +44,13 @@ from apfd.core.geo import GeoOrigin
 from apfd.core.mission import Mission, Progress
 from apfd.core.neighborhood import SilentNeighbors, assemble
 from apfd.core.neighbors import NeighborTable
-from apfd.core.observe import ObserverMemory, SafetyRules, TelemetrySnapshot, found_airborne, observe
-from apfd.core import observe as observer
+from apfd.core.observe import (ObserverMemory, SafetyRules, TelemetrySnapshot, found_airborne, gps_ok, observe,
+                               position_usable)
 from apfd.core.state import NeighborState, OwnState, VelocityCommand
-from apfd.core.supervisor import ACTIONS, COMMANDING, Event, State, next_state
+from apfd.core.supervisor import ACTIONS, COMMANDING, SWITCHES, Event, State, next_state
 from apfd.core.liveness import WatchdogGate
 from apfd.core.receive import BeaconReceiver
+from apfd.shell.atomic import write_atomic
 from apfd.shell.gcs import GcsReporter
 from apfd.shell.transport import BeaconTransport, log_drop
 from apfd.shell.vehicle import MavsdkVehicle, Vehicle, VehicleError
@@ -76,12 +77,9 @@ class Daemon:
         self.state = State.CONNECTING
         self.state_since_s = time.monotonic()
         self._stopped_from: str | None = None  # the state a signal stopped us in, for systemd
-        self.switches = {
-            "land_at_end": cfg.mission.land_at_end,
-            "resume_after_link_loss": cfg.safety.resume_after_link_loss,
-            "resume_after_pilot": cfg.safety.resume_after_pilot,
-            "resume_after_gps": cfg.safety.resume_after_gps,
-        }
+        # Every switch a guard of the table names (supervisor.SWITCHES), and no other.
+        self.switches = {"land_at_end": cfg.mission.land_at_end,
+                         **{name: getattr(cfg.safety, name) for name in SWITCHES if name != "land_at_end"}}
         self.shadow = cfg.safety.mode == "shadow"
         self.passive = cfg.safety.mode == "passive"
         freshness = cfg.beacon.freshness_s or None
@@ -256,11 +254,15 @@ class Daemon:
                                             "wall_time_s": time.time()})
         if target is State.FAILSAFE:
             self._faulted = True
+        # "Commanding" follows the state. STOPPED keeps what it was: shutdown holds only if we were.
         if target in COMMANDING:
             self._commanding_since = self.state_since_s
-        elif ACTIONS[target] in ("release", "hold", "land"):
-            # Stop feeding setpoints right away, before any await: the tick checks the state.
+        elif target is not State.STOPPED and self._commanding_since is not None:
+            # Out of a commanding state (pilot, link, hold, land, also landed): end MAVSDK's
+            # setpoint stream right away, before any await; the tick checks the state.
             self._commanding_since = None
+            if not (self.shadow or self.passive):
+                self.vehicle.release_stream()
         if target is State.READY and not self._ready_sent:
             self._ready_sent = True
             self.notifier.ready(target.value)
@@ -270,10 +272,16 @@ class Daemon:
         if action != "none" and target is not State.STOPPED:
             self._action_task = asyncio.get_running_loop().create_task(self._run_action(action, target))
         if target is State.LANDED:
-            if self._faulted:
+            flown = self.plan is not None and self.progress.done(self.plan)
+            if self._faulted or not (flown or previous is State.PILOT or self.shadow):
+                # A failsafe, or on the ground before the mission's end without a pilot's hand
+                # (an autopilot reboot on the ground, its own failsafe landing): a failure, so
+                # that systemd's Restart=on-failure sees it.
                 self.exit_code = EXIT_FAILED
+                log.error("landed_mission_not_flown", waypoint=self.progress.index, previous=previous.value,
+                          faulted=self._faulted)
             if self.cfg.mission.exit_after_landing:
-                log.info("mission_complete_landed")
+                log.info("mission_complete_landed" if self.exit_code == EXIT_OK else "landed_exiting")
                 self._stop.set()
 
     async def _run_action(self, action: str, state: State) -> None:
@@ -379,10 +387,10 @@ class Daemon:
             was = tel.connected
 
     def _position_usable(self, now_s: float) -> bool:
-        return observer.position_usable(self._snapshot(now_s), self.rules)
+        return position_usable(self._snapshot(now_s), self.rules)
 
     def _gps_ok(self, now_s: float) -> bool:
-        return observer.gps_ok(self._snapshot(now_s), self.rules)
+        return gps_ok(self._snapshot(now_s), self.rules)
 
     def _set_origin(self) -> None:
         lat, lon, alt = self.vehicle.telemetry.home
@@ -407,10 +415,8 @@ class Daemon:
     def _save_progress(self) -> None:
         if self.progress_file is None or self.plan is None:
             return
-        tmp = self.progress_file.with_name(self.progress_file.name + ".tmp")
         try:
-            tmp.write_text(json.dumps({"waypoints": self._plan_key(), "index": self.progress.index}))
-            os.replace(tmp, self.progress_file)
+            write_atomic(self.progress_file, json.dumps({"waypoints": self._plan_key(), "index": self.progress.index}))
         except OSError as exc:
             log.warning("progress_not_saved", error=str(exc))
 
@@ -542,12 +548,13 @@ class Daemon:
             return  # no fresh own position: no tick (the observer handles link and GPS loss)
         neighbors = self._neighbors(now_s) if self.cfg.apf.avoid else ()
         inp = tick.TickInput(now_s, self._own(), neighbors, self.progress, self.memory)
+        # Read with the tick's inputs: telemetry arriving during the await below is the next tick's.
+        mode, geo = tel.flight_mode, [tel.lat_deg, tel.lon_deg, tel.abs_alt_m]
         out = tick.step(inp, self.plan, self.params, self.cfg.vehicle.id)
         self.gcs.tick(now_s, inp.own, neighbors, out.diagnostics,
                       self.table.snapshot(now_s) if self.cfg.gcs.adsb_out else ())
-        commanding = self.state in COMMANDING and self._commanding_since is not None
         sent = False
-        if commanding and not (self.shadow or self.passive):
+        if self.state in COMMANDING and not (self.shadow or self.passive):
             try:
                 await self.vehicle.send_velocity(out.command)
                 self.counters["commands_sent"] += 1
@@ -567,8 +574,7 @@ class Daemon:
                 self.event(Event.MISSION_DONE)
         record = {
             **tick.input_record(inp), **{"out": tick.output_record(out)},
-            "state": self.state.value, "sent": sent, "lateness_s": lateness, "mode": tel.flight_mode,
-            "geo": [tel.lat_deg, tel.lon_deg, tel.abs_alt_m],
+            "state": self.state.value, "sent": sent, "lateness_s": lateness, "mode": mode, "geo": geo,
         }
         if self.silent:
             record["silent"] = self.silent.ids()
@@ -635,6 +641,9 @@ class Daemon:
         out["watchdog_fired"] = self.watchdog.fired_total
         out.update(self.gcs.counters)
         out["adsb_own_dropped"] = getattr(self.vehicle.telemetry, "adsb_own_dropped", 0)
+        out.update(self.notifier.counters())  # notify_sent, notify_failed
+        if self.flight_log is not None:
+            out["log_fsync_failed"] = self.flight_log.sync_failures
         return out
 
 

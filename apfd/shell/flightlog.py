@@ -59,6 +59,7 @@ class FlightLog:
         self._lock = threading.Lock()  # the file object may be swapped or closed, not synced meanwhile
         self.records = 0
         self.syncs = 0
+        self.sync_failures = 0  # fsyncs that failed (the data may not be on the card)
         self._open_next()
         self._stop = threading.Event()
         self._syncer: threading.Thread | None = None
@@ -116,7 +117,7 @@ class FlightLog:
             os.fsync(self._file.fileno())  # onto the card: survives a power cut
             self.syncs += 1
         except (OSError, ValueError):
-            pass
+            self.sync_failures += 1
         self._last_sync = self._clock()
 
     def _sync_loop(self) -> None:

@@ -10,11 +10,11 @@ replays until our sequence caught up with the old one.
 
 from __future__ import annotations
 
-import os
 import stat
 from pathlib import Path
 
 from apfd.core.beacon import MIN_SECRET_BYTES, Key, Keyring
+from apfd.shell.atomic import write_atomic
 
 
 class KeyFileError(ValueError):
@@ -83,18 +83,8 @@ def next_epoch(path: str | Path) -> int:
         epoch = (int(p.read_text().strip()) + 1) % 65536
     except (OSError, ValueError):
         epoch = 1
-    tmp = p.with_name(p.name + ".tmp")
     try:
-        with open(tmp, "w") as f:
-            f.write(f"{epoch}\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-        dir_fd = os.open(p.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        write_atomic(p, f"{epoch}\n")
     except OSError as exc:
         raise EpochFileError(f"beacon.epoch_file {str(p)!r}: cannot write: {exc.strerror or exc}") from None
     return epoch
