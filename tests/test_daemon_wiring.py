@@ -180,6 +180,7 @@ def test_progress_is_written_atomically_and_synced(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
     d.progress = Progress(1)
     d._save_progress()
+    d._progress_writer.shutdown(wait=True)  # written off the loop, on the writer thread
     assert len(synced) >= 2  # the file, then its directory
     assert d._load_progress() == Progress(1)
     assert not list(tmp_path.glob("*.tmp"))

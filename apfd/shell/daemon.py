@@ -24,6 +24,7 @@ end alike. docs/safety.md lists every failsafe with the test that proves it.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import dataclasses
 import contextlib
 import json
@@ -106,6 +107,7 @@ class Daemon:
         self.plan: Mission | None = None
         self.progress = Progress()
         self.progress_file: Path | None = None
+        self._progress_writer = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="apfd-progress")
         self.memory = ControllerMemory()
         self.epoch = 0
         self.seq = 0
@@ -223,6 +225,7 @@ class Daemon:
                 await asyncio.wait_for(self.vehicle.hold(), 5.0)
             log.info("shutdown_hold")
         self.watchdog.stop()
+        self._progress_writer.shutdown(wait=True)  # the last progress is on the card
         if self.transport is not None:
             self.transport.close()
         await self.gcs.close(self.exit_code)
@@ -413,10 +416,17 @@ class Daemon:
         return [[round(w.north_m, 3), round(w.east_m, 3), round(w.down_m, 3)] for w in self.plan.waypoints]
 
     def _save_progress(self) -> None:
+        """Queue the progress for writing: the fsyncs run on one writer thread (in order), off
+        the loop, like the flight log's (on an SD card one can take tens of milliseconds)."""
         if self.progress_file is None or self.plan is None:
             return
+        text = json.dumps({"waypoints": self._plan_key(), "index": self.progress.index})
+        self._progress_writer.submit(self._write_progress, self.progress_file, text)
+
+    @staticmethod
+    def _write_progress(path: Path, text: str) -> None:
         try:
-            write_atomic(self.progress_file, json.dumps({"waypoints": self._plan_key(), "index": self.progress.index}))
+            write_atomic(path, text)
         except OSError as exc:
             log.warning("progress_not_saved", error=str(exc))
 
