@@ -58,7 +58,7 @@ class FakeAutopilot(ProtocolMixin, TelemetryMixin, FaultsMixin, ControlMixin):
         self.origin = GeoOrigin(config.origin_lat_deg, config.origin_lon_deg, config.origin_alt_m)
         self._unix_offset_s = unix_offset_s
         self._dt_s = 1.0 / config.rate_hz
-        self._tx = M.MAVLink(None, srcSystem=config.sysid, srcComponent=1)
+        self._tx = M.MAVLink(None, srcSystem=config.sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
         self._rx = self._new_parser()
         self._rng = random.Random(config.seed ^ 0x5EED)
         self.state = model.initial_state(

@@ -57,7 +57,7 @@ class ProtocolMixin:
     """MAVLink in: parse, dispatch commands and setpoints, acknowledge."""
 
     def _new_parser(self) -> Any:
-        rx = M.MAVLink(None, srcSystem=self.config.sysid, srcComponent=1)
+        rx = M.MAVLink(None, srcSystem=self.config.sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
         rx.robust_parsing = True
         return rx
 
@@ -93,7 +93,8 @@ class ProtocolMixin:
     def _handle(self, msg: Any, now_s: float) -> list[bytes]:
         kind = msg.get_type()
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
-            if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, 1):
+            if msg.target_system not in (0, self.sysid) or msg.target_component not in (
+                    M.MAV_COMP_ID_ALL, M.MAV_COMP_ID_AUTOPILOT1):
                 return []
             return self._command(msg, now_s)
         if kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
