@@ -1,22 +1,22 @@
 """Beacon neighbours as ADSB_VEHICLE traffic for the ground station (and AP_Avoidance).
 
 Pure: beacons and times in, MAVLink field values and decisions out. The daemon hands the
-fields to MAVSDK's MAVLink pass-through; the flight-log export and the monitor's recording
-write the same fields into a .tlog.
+fields to MAVSDK's MAVLink pass-through; the flight-log export writes the same fields into
+a .tlog.
 
 ICAO addresses: sender id ``s`` (u16) is ICAO ``APFD_ICAO_BASE + s``, i.e. the block
 ``0xF10000..0xF1FFFF``: in the ``F`` range above ICAO's own special-use blocks, which (as
 we read ICAO Annex 10 Vol. III, Table 9-1) is allocated to no state, so no real transponder
-should use it; apfd owns it inside a swarm. ArduPilot forwards ADSB_VEHICLE from one
-link to the others, so apfd may hear its own traffic back through the autopilot: anything
-in this block is apfd's own and is dropped on the way in (:func:`is_apfd_icao`); the
-beacons already carry it, fresher and authenticated.
+should use it; apfd owns it inside a swarm. Traffic in this block that comes back in
+(ArduPilot SITL never sent it back to the companion in tools/sitl-gcs-routing, but a MAVLink
+router or a second companion could) is apfd's own and is dropped on the way in (:func:`is_apfd_icao`): the beacons already carry it,
+fresher and authenticated.
 
 Rate: each neighbour at most ``per_vehicle_hz`` and all of them together at most
 ``total_hz`` (:class:`AdsbSchedule`), the longest-waiting first, so a telemetry radio
 (57.6 kbit/s, shared with the autopilot's own streams) never carries more than a few
 hundred bytes a second of it: 38 bytes of payload (50 on the wire) per message, so the
-default 10 per second is 500 B/s.
+daemon's default of 5 a second (``gcs.adsb_total_hz``) is 250 B/s.
 """
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ class AdsbSchedule:
     """
 
     per_vehicle_hz: float = 1.0
-    total_hz: float = 10.0
+    total_hz: float = 5.0
 
     def __post_init__(self) -> None:
         if not (self.per_vehicle_hz > 0 and self.total_hz > 0):

@@ -8,10 +8,11 @@ not get its own ADSB_VEHICLE back. The GCS link also carries the autopilot's own
 
 ``--gcs-port P``: the fake listens on 127.0.0.1:P; a ground station (or a test) sends its
 HEARTBEAT there and from then on receives the autopilot's telemetry and the companion's routed
-messages. ``--echo-adsb`` stands in for the case not measured on SITL (``SRx_ADSB`` > 0
-re-sending traffic to the companion): ADSB_VEHICLE from the companion goes into the fake's
-traffic table and comes back to the companion at the rate it asked for, so a test can check
-that apfd never takes its own forwarded traffic for an intruder.
+messages. ``--echo-adsb`` is the worst case, not seen on SITL (tools/sitl-gcs-routing: the
+companion got no traffic back, ``SR0_ADSB`` 2 included) but possible behind a MAVLink router or
+with another companion on the bus: ADSB_VEHICLE from the companion goes into the fake's traffic
+table and comes back to the companion at the rate it asked for, so a test can check that apfd
+never takes its own forwarded traffic for an intruder.
 """
 
 from __future__ import annotations
