@@ -234,3 +234,12 @@ def test_from_json_re_renders_the_markdown(tmp_path: Path, monkeypatch, capsys) 
     src.write_text("{}")
     code, _, err = _main(["--from-json", str(src), "--md", str(md)], monkeypatch, capsys)
     assert code == 2 and "not a apfd.sitl-fidelity/1 file" in err
+
+
+def test_a_worst_encounter_keeps_the_seed_its_index_gives_it(tmp_path: Path) -> None:
+    (tmp_path / "index.json").write_text(json.dumps({"encounters": [{"file": "01-e7.yaml", "seed": 728044965}]}))
+    assert sf.seed_for(tmp_path / "01-e7.yaml", 0) == 728044965
+    assert sf.seed_for(tmp_path / "02-e9.yaml", 3) == 3  # not listed
+    assert sf.seed_for(REPO / "configs" / "sitl" / "head_on.yaml", 5) == 5  # no index
+    (tmp_path / "index.json").write_text("not json")
+    assert sf.seed_for(tmp_path / "01-e7.yaml", 0) == 0
