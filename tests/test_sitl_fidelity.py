@@ -243,3 +243,32 @@ def test_a_worst_encounter_keeps_the_seed_its_index_gives_it(tmp_path: Path) -> 
     assert sf.seed_for(REPO / "configs" / "sitl" / "head_on.yaml", 5) == 5  # no index
     (tmp_path / "index.json").write_text("not json")
     assert sf.seed_for(tmp_path / "01-e7.yaml", 0) == 0
+
+
+def test_a_flight_is_read_back_from_its_files(tmp_path: Path) -> None:
+    # What `fly` leaves: truth samples heard from SITL (unix times), flight.json. Vehicle 0
+    # flies 50 m north in 10 s and lands at 12 s; vehicle 1 holds 20 m east of its start.
+    scen = scenario_mod.from_dict({"name": "t", "vehicles": [
+        {"id": 0, "start": {"north": 0, "east": 0}, "waypoints": [{"north": 50, "east": 0}]},
+        {"id": 1, "start": {"north": 0, "east": 20}, "waypoints": [{"north": 0, "east": 20.5}]}]})
+    t0 = 1_800_000_000.0
+    for vid in (0, 1):
+        rows = []
+        for k in range(-20, 141):
+            t = k / 10
+            north = 0.0 if vid == 1 else min(max(t, 0.0), 10.0) * 5.0
+            landed = vid == 0 and t >= 12.0
+            rows.append({"t_s": t0 + t, "north_m": north, "east_m": 20.0 * vid, "down_m": -10.0 * (not landed),
+                         "vn": 0.0, "ve": 0.0, "vd": 0.0, "armed": not landed, "landed": landed})
+        (tmp_path / f"truth-{vid}.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (tmp_path / "flight.json").write_text(json.dumps({
+        "scenario": "t", "start_time_unix_s": t0, "instances": [0, 1], "exit_codes": {"0": 0, "1": None},
+        "notes": ["n"], "arducopter": "ArduCopter V4.6.0-dev (x)", "apfd_commit": "abc", "flown_utc": "z"}))
+    flight = sf.load_flight(tmp_path, scen)
+    assert flight.exit_codes == {0: 0, 1: None} and flight.notes == ["n"] and flight.meta["apfd_commit"] == "abc"
+    tr = flight.result.tracks[0]
+    assert tr.t_s[0] == 0.0 and tr.total_time_s == pytest.approx(12.0)
+    assert not tr.completed  # no flight log: its mission sequencer never said it arrived
+    from apfd.sim import metrics
+    rep = metrics.evaluate(flight.result, None, 15.0)
+    assert rep.min_separation_m == pytest.approx(20.0) and not rep.loss_of_separation
