@@ -10,8 +10,9 @@ from apfd.core.receive import BeaconReceiver
 KEY = Keyring(Key(2, b"k" * 32), Key(1, b"o" * 32))
 
 
-def good(sender=7, seq=1, epoch=1, key=KEY):
-    b = Beacon(sender, epoch, seq, 1_000_000 * seq, 39.48, -0.34, 60.0, (1.0, -2.0, 0.0), Status.IN_AIR, 5.0)
+def good(sender=7, seq=1, epoch=1, key=KEY, t_s=None):
+    t_us = 1_000_000 * (seq if t_s is None else t_s)  # sent at t_s (default: seq seconds)
+    b = Beacon(sender, epoch, seq, t_us, 39.48, -0.34, 60.0, (1.0, -2.0, 0.0), Status.IN_AIR, 5.0)
     return bc.encode(b, key)
 
 
@@ -64,8 +65,10 @@ def test_replayed_and_unauthenticated_beacons_are_dropped_and_counted():
 def test_sender_restart_with_new_epoch_is_accepted():
     rx = receiver()
     assert rx.handle(good(seq=100, epoch=3), 0.0) == "accepted"
-    assert rx.handle(good(seq=1, epoch=4), 0.1) == "accepted"
-    assert rx.handle(good(seq=101, epoch=3), 0.2) == "old_epoch"
+    assert rx.handle(good(seq=1, epoch=4, t_s=101), 0.1) == "accepted"
+    assert rx.handle(good(seq=99, epoch=3), 0.2) == "old_epoch"  # a beacon from before the restart, again
+    # Sent after the restart under the old epoch: a second live sender with this id, not a replay.
+    assert rx.handle(good(seq=101, epoch=3, t_s=102), 0.3) == "stream_conflict"
 
 
 def test_spoofed_sender_flood_is_bounded_by_the_cap():

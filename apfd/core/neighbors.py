@@ -20,7 +20,10 @@ Public API
     than the last accepted: a duplicate, a reordered or a replayed packet), ``OLD_EPOCH``
     (epoch lower than the known one: a replay from before the sender's restart),
     ``TABLE_FULL`` (a new sender while ``max_senders`` fresh senders are tracked),
-    ``TOO_OLD`` (freshness window exceeded; only when ``max_age_s`` is set).
+    ``TOO_OLD`` (freshness window exceeded; only when ``max_age_s`` is set),
+    ``STREAM_CONFLICT`` (a second live stream under a known id: outranked by the held
+    epoch/sequence but *newer* than the held beacon, so not a replay; two vehicles share
+    the id, or a key holder impersonates it; see ``conflicts()``).
 ``NeighborTable(own_id, *, timeout_s=3.0, max_senders=64, max_age_s=None, remember_s=0.0)``
     ``offer(beacon, rx_time_s, *, rx_clock_us=None) -> Verdict``;
     ``expire(now_s) -> list[int]`` (ids dropped, ascending);
@@ -28,6 +31,7 @@ Public API
     sender's last beacon and its rx time, so the caller can keep a silent neighbour in mind);
     ``snapshot(now_s) -> tuple[tuple[Beacon, float], ...]`` ((beacon, age_s) by sender id);
     ``get(sender_id) -> tuple[Beacon, float] | None`` ((beacon, rx_time_s));
+    ``conflicts(now_s) -> tuple[int, ...]`` (ids with a stream conflict within ``timeout_s``);
     ``counters`` (read-only mapping: every ``Verdict`` value plus ``"expired"`` and
     ``"evicted"``, all present from the start); ``len()`` and ``in``.
 
@@ -36,6 +40,14 @@ Rules
 - Within one epoch a sender's ``seq`` must strictly increase. A higher epoch means the
   sender restarted: it is accepted and its sequence window starts over. A lower epoch is
   rejected. (Epoch wrap-around at 65 536 restarts is not handled.)
+- A beacon the epoch/sequence rule rejects but whose ``timestamp_us`` is newer than the held
+  (or remembered) beacon's is no replay (a replay repeats an older beacon): it is a second
+  live stream. While the outranking stream is heard (within ``timeout_s``) it is rejected as
+  ``STREAM_CONFLICT``; once the outranking stream has been silent for ``timeout_s`` it is
+  accepted and takes over (counted ``"taken_over"``). So one forged beacon with epoch 65535
+  locks the real sender out for at most ``timeout_s``, not for as long as marks are
+  remembered. Senders' clocks must agree within a beacon period for a second stream to be
+  recognised; with worse clocks it is counted as ``STALE_SEQ`` / ``OLD_EPOCH`` (still dropped).
 - A sender is forgotten once ``now_s - rx_time_s > timeout_s`` when ``expire`` runs. With
   ``remember_s`` = 0 its sequence window goes with it, and replays of its old beacons are
   then caught only by the freshness window (``max_age_s``, off by default because it needs
@@ -76,9 +88,10 @@ class Verdict(enum.StrEnum):
     OLD_EPOCH = "old_epoch"
     TABLE_FULL = "table_full"
     TOO_OLD = "too_old"
+    STREAM_CONFLICT = "stream_conflict"
 
 
-COUNTER_NAMES: tuple[str, ...] = (*(v.value for v in Verdict), "expired", "evicted")
+COUNTER_NAMES: tuple[str, ...] = (*(v.value for v in Verdict), "expired", "evicted", "taken_over")
 
 # Module-level aliases: the hot path avoids enum attribute lookups.
 _ACCEPTED = Verdict.ACCEPTED
@@ -87,13 +100,14 @@ _STALE_SEQ = Verdict.STALE_SEQ
 _OLD_EPOCH = Verdict.OLD_EPOCH
 _TABLE_FULL = Verdict.TABLE_FULL
 _TOO_OLD = Verdict.TOO_OLD
+_STREAM_CONFLICT = Verdict.STREAM_CONFLICT
 
 
 class NeighborTable:
     """Latest beacon per sender with its local receive time. See the module docstring."""
 
     __slots__ = ("own_id", "timeout_s", "max_senders", "max_age_s", "_max_age_us", "_entries", "_counts",
-                 "remember_s", "max_remembered", "_forgotten")
+                 "remember_s", "max_remembered", "_forgotten", "_conflict_at")
 
     def __init__(
         self,
@@ -129,8 +143,10 @@ class NeighborTable:
         self._counts: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
         self.remember_s = float(remember_s)
         self.max_remembered = max_remembered
-        # Forgotten senders' high-water marks: id -> (epoch, seq, forgotten at), oldest first.
-        self._forgotten: OrderedDict[int, tuple[int, int, float]] = OrderedDict()
+        # Forgotten senders' high-water marks: id -> (epoch, seq, forgotten at, timestamp_us),
+        # oldest first.
+        self._forgotten: OrderedDict[int, tuple[int, int, float, int]] = OrderedDict()
+        self._conflict_at: dict[int, float] = {}  # id -> rx time of its last stream conflict
 
     @property
     def counters(self) -> Mapping[str, int]:
@@ -168,12 +184,16 @@ class NeighborTable:
         known = entries.get(sender)
         if known is not None:
             last = known[0]
-            if beacon.epoch < last.epoch:
-                counts["old_epoch"] += 1
-                return _OLD_EPOCH
-            if beacon.epoch == last.epoch and beacon.seq <= last.seq:
-                counts["stale_seq"] += 1
-                return _STALE_SEQ
+            if beacon.epoch < last.epoch or (beacon.epoch == last.epoch and beacon.seq <= last.seq):
+                if beacon.timestamp_us <= last.timestamp_us:  # an older beacon again: a replay
+                    reason = "old_epoch" if beacon.epoch < last.epoch else "stale_seq"
+                    counts[reason] += 1
+                    return _OLD_EPOCH if beacon.epoch < last.epoch else _STALE_SEQ
+                if rx_time_s - known[1] <= self.timeout_s:  # two live streams under one id
+                    counts["stream_conflict"] += 1
+                    self._conflict_at[sender] = rx_time_s
+                    return _STREAM_CONFLICT
+                counts["taken_over"] += 1  # the outranking stream fell silent: this one is live
             entries[sender] = (beacon, rx_time_s)
             entries.move_to_end(sender)
         else:
@@ -181,6 +201,11 @@ class NeighborTable:
             if mark is not None:
                 if rx_time_s - mark[2] > self.remember_s:
                     del self._forgotten[sender]
+                elif beacon.timestamp_us > mark[3]:
+                    # Newer than the remembered beacon (silent for timeout_s by now): a live
+                    # stream, whatever its epoch (bounds a forged epoch's lock-out).
+                    if beacon.epoch < mark[0] or (beacon.epoch == mark[0] and beacon.seq <= mark[1]):
+                        counts["taken_over"] += 1
                 elif beacon.epoch < mark[0]:
                     counts["old_epoch"] += 1
                     return _OLD_EPOCH
@@ -205,7 +230,7 @@ class NeighborTable:
         if self.remember_s <= 0.0:
             return
         forgotten = self._forgotten
-        forgotten[sender] = (last.epoch, last.seq, now_s)
+        forgotten[sender] = (last.epoch, last.seq, now_s, last.timestamp_us)
         forgotten.move_to_end(sender)
         while len(forgotten) > self.max_remembered:
             forgotten.popitem(last=False)
@@ -230,7 +255,14 @@ class NeighborTable:
             self._remember(sid, entry[0], now_s)
             out.append(entry)
         self._counts["expired"] += len(gone)
+        if self._conflict_at:
+            for sid in [sid for sid, t in self._conflict_at.items() if t < limit]:
+                del self._conflict_at[sid]
         return out
+
+    def conflicts(self, now_s: float) -> tuple[int, ...]:
+        """Ids heard from two live streams within the last ``timeout_s`` (ascending)."""
+        return tuple(sorted(sid for sid, t in self._conflict_at.items() if now_s - t <= self.timeout_s))
 
     def expire(self, now_s: float) -> list[int]:
         """Forget every sender not heard for more than ``timeout_s``; their ids, ascending."""

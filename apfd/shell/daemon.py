@@ -50,7 +50,7 @@ from apfd.core.observe import (ObserverMemory, SafetyRules, TelemetrySnapshot, f
 from apfd.core.state import NeighborState, OwnState, VelocityCommand
 from apfd.core.supervisor import ACTIONS, COMMANDING, SWITCHES, Event, State, next_state
 from apfd.core.liveness import WatchdogGate
-from apfd.core.receive import BeaconReceiver
+from apfd.core.receive import OWN_ECHOES, BeaconReceiver
 from apfd.shell.atomic import write_atomic
 from apfd.shell.gcs import GcsReporter
 from apfd.shell.transport import BeaconTransport, log_drop
@@ -117,13 +117,15 @@ class Daemon:
         self._stop = asyncio.Event()
         self._action_task: asyncio.Task | None = None
         self._takeoff_sent = False
+        self._identity_alarm: tuple | None = None  # what _check_identity last reported
         self._stall_requested = False
         self._faulted = False
         self._ready_sent = False
         self._commanding_since: float | None = None  # set while our setpoints steer the vehicle
         self.last_diag_avoiding = False
         self.counters: dict[str, int] = {"commands_sent": 0, "command_errors": 0, "stream_requests": 0,
-                                         "hold_refused": 0, "neighbors_silent": 0}
+                                         "hold_refused": 0, "neighbors_silent": 0,
+                                         "takeoff_refused_id_conflict": 0}
 
     # --- start-up checks (exit 2, nothing flown) -----------------------------------------
     def _prepare(self) -> None:
@@ -147,7 +149,7 @@ class Daemon:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         self.flight_log = flightlog.FlightLog(log_dir, f"apfd-{cfg.vehicle.id}-{stamp}-{os.getpid()}",
                                               cfg.log.max_bytes, cfg.log.keep_files, cfg.log.fsync_interval_s)
-        self.receiver = BeaconReceiver(self.keyring, self.table, report=log_drop)
+        self.receiver = BeaconReceiver(self.keyring, self.table, report=log_drop, own_echoes=OWN_ECHOES)
         if self.keyring is None:
             msg = ("beacons are NOT authenticated (no beacon.key_file): anyone on the network can "
                    "inject positions. Acceptable only for a demo or SITL on loopback.")
@@ -491,10 +493,12 @@ class Daemon:
                        alt_m=tel.abs_alt_m, vel_ned_m_s=_clamp_vel(tel.vel_ned_m_s),
                        flags=self._status_flags(now_s), gps_error_m=self._gps_error_m())
             try:
-                self.transport.send(beacon_codec.encode(b, self.keyring))
+                data = beacon_codec.encode(b, self.keyring)
             except beacon_codec.BeaconError as exc:
                 log.warning("beacon_not_sent", error=str(exc))
                 continue
+            self.receiver.note_sent(data)  # its echo is ours, not an id conflict
+            self.transport.send(data)
             if self.passive and not self._ready_sent:
                 self._ready_sent = True
                 self.notifier.ready("passive")
@@ -602,9 +606,34 @@ class Daemon:
             armed=tel.armed, in_air=tel.in_air, in_air_age_s=now_s - tel.in_air_s, flight_mode=tel.flight_mode,
             lateness_s=lateness_s, watchdog_fired=watchdog_fired, takeoff_sent=self._takeoff_sent)
 
+    def _check_identity(self, now_s: float) -> None:
+        """Another vehicle beaconing with our id, or two under one neighbour's id: an error in
+        the log and in the systemd STATUS while it lasts (and no takeoff: _observe holds the start decision)."""
+        own = self.receiver.id_conflict(now_s, self.cfg.beacon.neighbor_timeout_s)
+        others = self.table.conflicts(now_s)
+        key = (own, others, self.state) if own or others else None
+        if key == self._identity_alarm:
+            return
+        if key is None:
+            log.info("id_conflict_cleared")
+        if own:
+            b = self.receiver.id_conflict_beacon
+            log.error("id_conflict", id=self.cfg.vehicle.id, our_epoch=self.epoch, their_epoch=b.epoch,
+                      their_seq=b.seq, count=self.receiver.counters.get("id_conflict", 0))
+        if others:
+            log.error("stream_conflict", ids=list(others), count=self.table.counters["stream_conflict"])
+        self._identity_alarm = key
+        text = self.state.value
+        if own:
+            text += f"; ID CONFLICT: another vehicle beacons as id {self.cfg.vehicle.id} (no takeoff)"
+        if others:
+            text += f"; two vehicles beacon as id {', '.join(map(str, others))}"
+        self.notifier.status(text)
+
     def _observe(self, now_s: float, lateness: float) -> None:
         """What telemetry shows, as events (:func:`apfd.core.observe.observe` decides when
         they fire, the table what they mean); here only their I/O: logs, origin, progress."""
+        self._check_identity(now_s)
         fired = self.watchdog.fired > 0
         if fired:
             self.watchdog.fired = 0
@@ -613,6 +642,10 @@ class Daemon:
                                                "silence_s": self.watchdog.last_silence_s})
         snap = self._snapshot(now_s, lateness, fired)
         state, before = self.state, self.observer
+        if state is State.READY and before.first_decision and not snap.armed and \
+                self.receiver.id_conflict(now_s, self.cfg.beacon.neighbor_timeout_s):
+            self.counters["takeoff_refused_id_conflict"] += 1  # the start decision waits (per tick)
+            return
         events, self.observer = observe(snap, state, before, self.rules, now_s)
         for event in events:
             self._explain(event, state, snap, found_airborne(snap, state, before))
