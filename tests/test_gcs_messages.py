@@ -202,6 +202,11 @@ async def test_reporter_counts_failures_and_obeys_the_switches():
              [(Beacon(5, 1, 1, 0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0)), 0.0)])
     await rep.pump()
     assert rep.counters["statustext_errors"] == 1 and v.mavlink == []
+    shadow, _ = _reporter(_Vehicle())
+    shadow.connected("shadow")
+    shadow.connected("normal")
+    await shadow.pump()
+    assert shadow.vehicle.texts == [(5, "apfd: shadow mode: computes, sends no commands")]
     quiet, _ = _reporter(_Vehicle(), statustext=False)
     quiet.state_change("ready", "gps_ok")
     await quiet.pump()
