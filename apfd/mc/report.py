@@ -354,6 +354,11 @@ def markdown(*, summary: dict, collected: Collected, separation_m: float, model_
     if sitl:
         lines += sitl_lines(sitl)
     lines += run_lines(runs, c)
+    lines += ["## Reproduce", "",
+              f"`make safety-case` (= `{command} --encounters 20000`: flies into `out/mc/safety-case/`, resumable, then "
+              f"renders); `{command} --results DIR --no-run` renders an existing run. Any one encounter: "
+              f"`apfd-mc {model_path} --seed {seed} ...` or a file of `{worst_dir}/`; how it all works: "
+              "[monte-carlo.md](monte-carlo.md).", ""]
     return "\n".join(lines)
 
 
@@ -379,8 +384,9 @@ def boundary_lines(c: Collected, names: Sequence[str]) -> list[str]:
 def sitl_lines(doc: dict) -> list[str]:
     v = doc.get("arducopter", {})
     out = ["## Fidelity against real ArduCopter SITL", "",
-           f"From `docs/sitl-fidelity.json` (tools/sitl_fidelity, {doc.get('date')}, ArduCopter "
-           f"{v.get('version') or 'unknown'}): a sample of encounters flown through the real `apfd --sitl` on "
+           f"From `docs/sitl-fidelity.json` (tools/sitl_fidelity, {doc.get('date')}, "
+           f"{v.get('version') or 'ArduCopter, version unknown'}, apfd `{doc.get('apfd_commit') or '?'}`): "
+           "a sample of encounters flown through the real `apfd --sitl` on "
            "SITL and on the fast engine; see docs/sitl-fidelity.md for every vehicle.", ""]
     rows = []
     for r in doc.get("encounters", []):
