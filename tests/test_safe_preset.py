@@ -6,7 +6,7 @@ import math
 import pytest
 
 from apfd.core import tick
-from apfd.core.apf import ControllerMemory, Target, compute
+from apfd.core.apf import RETREAT_M, ControllerMemory, Target, compute
 from apfd.core.mission import Mission, Progress
 from apfd.core.presets import make_params
 from apfd.sim import model
@@ -261,7 +261,13 @@ def test_a_target_held_by_a_lower_id_vehicle_makes_us_wait_not_circle():
     spot = Target(0.0, 0.0, -10.0)
     lander = nb(sid=1, n=5.0, e=5.0, vn=0.0, ve=0.0)  # near our spot, not leaving it
     waiting = compute(own(n=-40.0, vn=0.0), [lander], spot, p, own_id=2).diagnostics
-    assert waiting.holding and waiting.attraction == (0.0, 0.0)
+    assert waiting.holding and waiting.attraction[0] < 0.0  # backs off, away from the lander
+    # ... to yield_radius_m + RETREAT_M from it, where it stays (no pull to the spot); from
+    # farther out it comes back to that distance, to go on at once when the spot is free.
+    at = compute(own(n=5.0 - 60.0 - RETREAT_M, e=5.0, vn=0.0), [lander], spot, p, own_id=2).diagnostics
+    assert at.holding and at.attraction == (0.0, 0.0)
+    far = compute(own(n=-90.0, e=5.0, vn=0.0), [lander], spot, p, own_id=2).diagnostics
+    assert far.holding and far.attraction[0] > 0.0
     # The lower id goes first: seen from the other side, nobody holds it back.
     going = compute(own(n=-40.0, vn=0.0), [nb(sid=3, n=5.0, e=5.0, vn=0.0)], spot, p, own_id=2).diagnostics
     assert not going.holding and going.attraction != (0.0, 0.0)
@@ -269,7 +275,7 @@ def test_a_target_held_by_a_lower_id_vehicle_makes_us_wait_not_circle():
     leaving = nb(sid=1, n=5.0, e=5.0, vn=5.0, ve=5.0)
     assert not compute(own(n=-40.0, vn=0.0), [leaving], spot, p, own_id=2).diagnostics.holding
     assert not compute(own(n=-40.0, vn=0.0), [nb(sid=1, n=90.0, vn=0.0)], spot, p, own_id=2).diagnostics.holding
-    # Far from our own spot we keep flying towards it.
+    # Far from our own spot (beyond where we would wait) we keep flying towards it.
     assert not compute(own(n=-200.0, vn=0.0), [lander], spot, p, own_id=2).diagnostics.holding
 
 

@@ -22,7 +22,11 @@ REPULSION_CEILING_M_S = 1.0e6
 # Below this distance two positions count as coinciding: eq. 3 has no direction there.
 COINCIDENT_M = 1.0e-6
 # A vehicle moving away from our target faster than this is leaving it, not occupying it.
-LEAVING_M_S = 1.0
+LEAVING_M_S = 2.5
+# Feature 8: a waiting vehicle waits this much beyond yield_radius_m from the one that goes
+# first, and flies to that point proportionally with this gain.
+RETREAT_M = 5.0
+WAIT_GAIN_1_S = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,20 +192,19 @@ def vertical_speed(own: OwnState, target: Target, params: ApfParams) -> float:
     return max(-params.climb_max_m_s, min(params.descent_max_m_s, vd))
 
 
-def target_occupied(target: Target, neighbors: tuple[NeighborState, ...] | list[NeighborState], own: OwnState,
-                    own_id: int, params: ApfParams) -> bool:
-    """Safe preset, feature 8: is the target taken by a vehicle that goes first?
+def target_occupant(target: Target, neighbors: tuple[NeighborState, ...] | list[NeighborState], own: OwnState,
+                    own_id: int, params: ApfParams) -> NeighborState | None:
+    """Safe preset, feature 8: the nearest vehicle that holds our target and goes first, if any.
 
     Two vehicles whose targets are closer than their repulsion lets them come (a swarm
     returning to neighbouring landing spots) cannot both arrive: with repulsion both ways
     they circle each other for ever. A neighbour within ``yield_radius_m`` of our target
     that is not flying away from it has priority when it does not avoid (it never gives
     way: a hovering or non-cooperative vehicle) or has the lower id (both sides see the same
-    two ids, so exactly one of two apfd vehicles waits). The other one waits where it is
-    (still repelled, so it drifts out of the first one's way), and goes on once the first
-    has landed and fallen silent, or left.
+    two ids, so exactly one of two apfd vehicles waits).
     """
     radius_m = params.yield_radius_m
+    best, best_d = None, math.inf
     for n in neighbors:
         if n.kind == "beacon" and n.sender_id >= own_id:
             continue
@@ -213,8 +216,32 @@ def target_occupied(target: Target, neighbors: tuple[NeighborState, ...] | list[
             continue
         leaving_m_s = (off_n * n.vn_m_s + off_e * n.ve_m_s) / d if d > COINCIDENT_M else 0.0
         if leaving_m_s < LEAVING_M_S:
-            return True
-    return False
+            gap = math.hypot(own.north_m - n.north_m, own.east_m - n.east_m)
+            if gap < best_d:
+                best, best_d = n, gap
+    return best
+
+
+def yield_reach_m(params: ApfParams) -> float:
+    """Feature 8 applies within this of our target: beyond where we may wait (the occupant,
+    within ``yield_radius_m`` of the target, ``yield_radius_m + RETREAT_M`` from us), so that
+    waiting does not take us out of the rule and back in (no cycling at its edge)."""
+    return 2.0 * params.yield_radius_m + RETREAT_M if params.yield_radius_m > 0.0 else 0.0
+
+
+def _wait(own: OwnState, occupant: NeighborState, params: ApfParams) -> tuple[float, float]:
+    """Feature 8's wait: keep ``yield_radius_m + RETREAT_M`` from the vehicle that goes first,
+    on our side of it. There our repulsion does not hold *it* off its target (it comes no
+    closer than ``yield_radius_m`` to us as it lands), and we are no farther from ours than
+    that needs, to go on at once when it is free. Proportional (``WAIT_GAIN_1_S``), at most
+    ``v_max / 2`` either way: no step, no chatter; the distance follows the other vehicle."""
+    away_n, away_e = own.north_m - occupant.north_m, own.east_m - occupant.east_m
+    gap = math.hypot(away_n, away_e)
+    if gap <= COINCIDENT_M:
+        return (0.0, 0.0)
+    half = params.v_max / 2.0
+    speed = max(-half, min(half, WAIT_GAIN_1_S * (params.yield_radius_m + RETREAT_M - gap)))  # > 0: back off
+    return (away_n / gap * speed, away_e / gap * speed)
 
 
 def _side(memory_sides: dict[int, tuple[int, float]], sender_id: int, want: int, now_s: float,
@@ -257,10 +284,11 @@ def compute(
             attraction = (to_target[0] / target_distance * speed, to_target[1] / target_distance * speed)
         else:
             attraction = (0.0, 0.0)
-    holding = (target is not None and target_distance < params.yield_radius_m
-               and target_occupied(target, neighbors, own, own_id, params))
-    if holding:
-        attraction = (0.0, 0.0)  # wait here (repulsion still acts) until the target is free
+    occupant = (target_occupant(target, neighbors, own, own_id, params)
+                if target is not None and target_distance < yield_reach_m(params) else None)
+    holding = occupant is not None
+    if occupant is not None:
+        attraction = _wait(own, occupant, params)  # out of its way until the target is free
 
     # Eq. 2 and 3: repulsion from each neighbour that is gated in.
     sides = {sid: (side, since) for sid, side, since in memory.sides}

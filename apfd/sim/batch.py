@@ -187,6 +187,13 @@ def _pmax0(x: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # The controller, vectorised
 
+class _WaitParams(NamedTuple):
+    """What apf._wait reads of ApfParams."""
+
+    v_max: float
+    yield_radius_m: float
+
+
 class Params:
     """The controller parameters of many vehicles: one row per ApfParams field (one column per
     vehicle), plus constants derived through :mod:`math` (cos of the tie-break angles). Two
@@ -329,9 +336,11 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     Q = P.take(o)  # the owner's parameters, per pair
     vert_m = Q["vertical_margin_m"]
     vertical = (vert_m > 0.0) & (np.abs(nb.down_m - od[o]) > vert_m)
-    # apf.target_occupied (safe, feature 8): wait while a neighbour with priority holds the target
+    # apf.target_occupant / _wait (safe, feature 8): wait at a distance from the nearest
+    # neighbour with priority that holds the target (few vehicles at once: a loop over them)
     yield_r = A["yield_radius_m"]
-    near_goal = has_t & (tdist < yield_r)
+    reach = np.where(yield_r > 0.0, 2.0 * yield_r + apf.RETREAT_M, 0.0)
+    near_goal = has_t & (tdist < reach)
     if near_goal[o].any():
         off_n = nb.north_m - tgt_n[o]
         off_e = nb.east_m - tgt_e[o]
@@ -339,10 +348,14 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         leaving = np.where(dg > COINCIDENT_M, (off_n * nb.vn + off_e * nb.ve) / dg, 0.0)
         prio = (nb.kind != 0) | (nb.sender_id < own_id[o])
         occ = near_goal[o] & prio & ~vertical & (dg < yield_r[o]) & (leaving < apf.LEAVING_M_S)
-        holding = np.zeros(nv, dtype=bool)
-        holding[o[occ]] = True
-        att_n = np.where(holding, 0.0, att_n)
-        att_e = np.where(holding, 0.0, att_e)
+        for i in np.unique(o[occ]):
+            pairs = np.flatnonzero(occ & (o == i))
+            gaps = [math.hypot(float(on[i]) - float(nb.north_m[k]), float(oe[i]) - float(nb.east_m[k]))
+                    for k in pairs]
+            k = pairs[int(np.argmin(gaps))]  # the first of equal gaps, as the scalar loop
+            me = apf.OwnState(float(on[i]), float(oe[i]), 0.0, 0.0, 0.0, 0.0)
+            it = apf.NeighborState(0, float(nb.north_m[k]), float(nb.east_m[k]), 0.0, 0.0, 0.0, 0.0, 0.0)
+            att_n[i], att_e[i] = apf._wait(me, it, _WaitParams(float(v_max[i]), float(yield_r[i])))
 
     # --- eq. 2 and 3, per (vehicle, neighbour)
     now = t_s[o]

@@ -53,7 +53,7 @@ from collections import defaultdict
 from functools import lru_cache
 from typing import Callable, NamedTuple
 
-from apfd.core import tick
+from apfd.core import apf, tick
 from apfd.core.apf import ApfParams, ControllerMemory, Target
 from apfd.config import ApfConfig, BeaconConfig, MissionConfig
 from apfd.core.mission import Mission, Progress
@@ -150,7 +150,7 @@ _REVIEWED_FIELDS = frozenset({
     "tie_break_miss_m", "gate_fade_m",  # fading only weakens repulsion inside the same reach
     "gate_hold_s",  # a held neighbour is in the memory's `gated`, which the cutoff always keeps
     "evade_noncoop",  # turns the repulsion of a gated-in neighbour: same neighbours matter
-    "yield_radius_m",  # a neighbour within it of our target, so within twice it of us: in base_m
+    "yield_radius_m",  # a neighbour within it of our target, within yield_reach_m of us: in base_m
 })
 CUTOFF_SLACK_M = 1.0  # far above float rounding; keeps every comparison on the safe side
 
@@ -188,8 +188,9 @@ class _Cutoff:
         fields = {f.name for f in dataclasses.fields(ApfParams)}
         self.enabled = enabled and fields <= _REVIEWED_FIELDS
         # Feature 8 looks at neighbours within yield_radius_m of a target we are within
-        # yield_radius_m of: so within twice it of us.
-        self.base_m = max(params.min_radius_m, params.stale_caution_radius_m, 2.0 * params.yield_radius_m)
+        # apf.yield_reach_m of.
+        self.base_m = max(params.min_radius_m, params.stale_caution_radius_m,
+                          params.yield_radius_m + apf.yield_reach_m(params))
         self.ttr_s = max(params.time_to_react, params.adsb_time_to_react)
         self.closing = params.closing_gate
         self.predict_s = params.max_predict_s if params.predict else 0.0
