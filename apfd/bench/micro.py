@@ -25,6 +25,7 @@ from apfd.core.neighbors import NeighborTable
 from apfd.core.presets import make_params
 from apfd.core.state import NeighborState, OwnState
 from apfd.core.receive import BeaconReceiver
+from apfd.shell import flightlog
 
 TICK_PERIOD_S = 0.1  # the daemon's default apf.rate_hz = 10
 ORIGIN = GeoOrigin(39.4816, -0.3462, 30.0)
@@ -124,6 +125,8 @@ def daemon_tick_work(sizes: tuple[int, ...] = (10, 100), preset: str = "safe", b
         flags = Status.GPS_OK | Status.IN_AIR
         state = {"t": 0.0, "seq": 0, "memory": ControllerMemory(), "progress": Progress(), "bytes": 0}
         parts = dict.fromkeys(("table", "to_ned", "step", "record"), 0.0)
+        mp_parts = {"record_msgpack": 0.0}
+        pack = flightlog._packer()
 
         def one() -> None:
             t = state["t"] = state["t"] + TICK_PERIOD_S
@@ -148,6 +151,10 @@ def daemon_tick_work(sizes: tuple[int, ...] = (10, 100), preset: str = "safe", b
                    "sent": True, "lateness_s": 0.001, "mode": "OFFBOARD", "geo": [39.0, -0.3, 40.0]}
             line = json.dumps(rec, separators=(",", ":"), allow_nan=True)
             c4 = time.perf_counter()
+            frame = flightlog.encode_msgpack(rec, pack)  # the other encoding, timed apart
+            c5 = time.perf_counter()
+            mp_parts["record_msgpack"] += c5 - c4
+            state["bytes_msgpack"] = len(frame)
             parts["table"] += c1 - c0
             parts["to_ned"] += c2 - c1
             parts["step"] += c3 - c2
@@ -159,18 +166,24 @@ def daemon_tick_work(sizes: tuple[int, ...] = (10, 100), preset: str = "safe", b
         one()
         per_batch = max(1, int(budget_s / repeats / max(time.perf_counter() - t0, 1e-6)))
         samples = []
+        samples_mp = []  # the same ticks with the msgpack record instead of the JSON one
         totals = dict.fromkeys(parts, 0.0)
         for _ in range(repeats):
             for k in parts:
                 parts[k] = 0.0
+            mp_parts["record_msgpack"] = 0.0
             for _ in range(per_batch):
                 one()
             samples.append(sum(parts.values()) / per_batch * 1e6)
+            samples_mp.append((sum(parts.values()) - parts["record"] + mp_parts["record_msgpack"]) / per_batch * 1e6)
             for k in parts:
                 totals[k] += parts[k]
         med = statistics.median(samples)
+        med_mp = statistics.median(samples_mp)
         whole = sum(totals.values())
         rows.append({"neighbors": n, "preset": preset, "median_us": med, "best_us": min(samples),
+                     "median_us_msgpack": med_mp, "tick_share_msgpack": med_mp * 1e-6 / TICK_PERIOD_S,
+                     "record_bytes_msgpack": state["bytes_msgpack"],
                      "calls": per_batch * repeats, "tick_share": med * 1e-6 / TICK_PERIOD_S,
                      "parts_share": {k: v / whole for k, v in totals.items()}, "record_bytes": state["bytes"],
                      "neighbors_in_record": len(snap_ids(table, state["t"]))})

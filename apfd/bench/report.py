@@ -118,6 +118,14 @@ def targets(parts: dict[str, Any]) -> list[dict]:
             r = _row(b["rows"], op=op)
             if r:
                 add(f"(2) {op}", ">= 50 000 /s on one core", f"{r['per_s']:,.0f} /s", r["per_s"] >= 50_000)
+    tw = (c or {}).get("tick_work", {}).get("rows", [])
+    r = _row(tw, neighbors=100)
+    if r:
+        add("(4b) per-tick work, 100 neighbours (JSON record)", "< 1 % of the period",
+            f"{r['median_us']:.0f} us ({r['tick_share']:.2%})", r["tick_share"] < 0.01)
+        if "median_us_msgpack" in r:
+            add("(4b) per-tick work, 100 neighbours (msgpack record)", "< 1 % of the period",
+                f"{r['median_us_msgpack']:.0f} us ({r['tick_share_msgpack']:.2%})", r["tick_share_msgpack"] < 0.01)
     d = parts.get("daemon")
     if d:
         for ph in d["phases"]:
@@ -191,10 +199,13 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
         if tw:
             out.append(("1b. The daemon's whole tick work besides MAVSDK (safe preset)",
                         ["neighbours", "median us", "share of tick", "table", "WGS84->NED", "tick.step",
-                         "log record", "record bytes"],
+                         "log record", "record bytes", "with msgpack record: us", "share of tick", "bytes"],
                         [[str(r["neighbors"]), f"{r['median_us']:.0f}", _pct(r["tick_share"], 2),
                           *(_pct(r["parts_share"][k], 0) for k in ("table", "to_ned", "step", "record")),
-                          str(r["record_bytes"])] for r in tw["rows"]]))
+                          str(r["record_bytes"]),
+                          f"{r['median_us_msgpack']:.0f}" if "median_us_msgpack" in r else "-",
+                          _pct(r.get("tick_share_msgpack"), 2), str(r.get("record_bytes_msgpack", "-"))]
+                         for r in tw["rows"]]))
     b = parts.get("beacons")
     if b:
         out.append(("2. Beacon codec and receive path (one core)",
@@ -401,7 +412,9 @@ NOTES: dict[str, list[str]] = {
            "snapshot the neighbour table, convert every neighbour from WGS84 to the local NED frame,",
            "run tick.step, and build and serialise the flight-log record (every input and output,",
            "json.dumps). The record dominates: it is written for every tick, with every neighbour",
-           "twice (input and diagnostics)."],
+           "twice (input and diagnostics). The last three columns: the same ticks with the record",
+           "encoded as MessagePack instead (`log.flight_format: msgpack`, the same values, NaN and",
+           "every float bit for bit; `apfd-replay --export jsonl` gives the JSON back)."],
     "2": ["Encode includes the range checks and HMAC-SHA256 (keyed state precomputed, copied per",
           "packet); decode verifies the tag before reading values. The receive path is",
           "BeaconReceiver.handle: decode, verify, replay check, neighbour table. 'Spoofed' packets",

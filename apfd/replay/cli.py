@@ -2,7 +2,7 @@
 
 Two kinds of input:
 
-* **apfd flight logs** (``*.jsonl`` from ``log.dir``, ``/var/log/apfd`` on the Pi). Every
+* **apfd flight logs** (``*.jsonl`` or ``*.msgpack`` from ``log.dir``, ``/var/log/apfd`` on the Pi). Every
   tick record holds everything :func:`apfd.core.tick.step` saw, so re-running it with the
   recorded parameters must give every recorded command bit for bit (``bit_exact``); the
   first tick where it does not is reported with what differs. With ``--set apf.KEY=VALUE``
@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="apfd-replay",
         description="Re-run the apfd core over flight logs (bit-exact check, counterfactual with --set) "
                     "or over ArduPilot .tlog files (what apfd would have commanded).")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="apfd flight logs (*.jsonl, rotated parts "
+    p.add_argument("logs", nargs="+", metavar="LOG", help="apfd flight logs (*.jsonl or *.msgpack, rotated parts "
                    "too) or ArduPilot telemetry logs (*.tlog)")
     p.add_argument("--set", metavar="apf.KEY=VALUE", action="append", default=[],
                    help="counterfactual parameter (validated like the config); repeatable")
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ReplayError("give either apfd flight logs or .tlog files, not both at once")
         if tlogs:
             if args.export:
-                raise ReplayError("--export converts apfd flight logs (*.jsonl); a .tlog is already a tlog")
+                raise ReplayError("--export converts apfd flight logs (*.jsonl, *.msgpack); a .tlog is already a tlog")
             return run_tlogs(args, tlogs)
         return run_flightlogs(args, logs)
     except ReplayError as exc:

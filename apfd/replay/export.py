@@ -14,6 +14,8 @@ Formats (:data:`EXPORTERS`; one ``--export`` option, one entry per format):
     every avoidance manoeuvre's start and end, the texts the daemon sends
     (:mod:`apfd.core.statustext`). Times are the flight's wall clock (the start record's
     ``wall_time_s`` plus the monotonic time since).
+``jsonl``
+    Every record as one JSON line: what a ``log.flight_format: msgpack`` log holds, for jq.
 ``csv``
     One row per tick: time (UTC, seconds since the run's first tick), state, own position
     (lat, lon, alt and NED), velocity, the command, whether apfd commanded, the number of
@@ -23,6 +25,7 @@ Formats (:data:`EXPORTERS`; one ``--export`` option, one entry per format):
 from __future__ import annotations
 
 import csv
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -177,7 +180,20 @@ def export_csv(run: RunLog, path: Path) -> ExportResult:
     return ExportResult(path, ticks, ticks)
 
 
-EXPORTERS: dict[str, Callable[[RunLog, Path], ExportResult]] = {"tlog": export_tlog, "csv": export_csv}
+def export_jsonl(run: RunLog, path: Path) -> ExportResult:
+    """Every record of the run as JSON lines, the daemon's ``jsonl`` encoding (a msgpack log
+    for people and jq; the same floats: NaN stays NaN)."""
+    ticks = rows = 0
+    with open(path, "w", encoding="utf-8") as f:
+        for rec, _, _ in iter_records(run, ReadCounts()):
+            f.write(json.dumps(rec, separators=(",", ":"), allow_nan=True) + "\n")
+            rows += 1
+            ticks += rec.get("kind") == "tick"
+    return ExportResult(path, ticks, rows)
+
+
+EXPORTERS: dict[str, Callable[[RunLog, Path], ExportResult]] = {"tlog": export_tlog, "csv": export_csv,
+                                                               "jsonl": export_jsonl}
 
 
 def default_path(run: RunLog, fmt: str, out_dir: Path | None = None) -> Path:

@@ -12,7 +12,6 @@ and :mod:`apfd.replay.plots` for the output.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import re
 import statistics
@@ -34,7 +33,7 @@ from apfd.shell.flightlog import ReadCounts
 
 COMMANDING_STATES = frozenset(s.value for s in COMMANDING)
 MAX_DIFF_PATHS = 8
-_PART_RE = re.compile(r"^(?P<stem>.+?)(?:\.(?P<part>\d+))?\.jsonl$")
+_PART_RE = re.compile(r"^(?P<stem>.+?)(?:\.(?P<part>\d+))?\.(?:jsonl|msgpack)$")  # either encoding
 
 
 class ReplayError(Exception):
@@ -66,25 +65,13 @@ class RunLog:
         return sum(f.size_bytes for f in self.files)
 
 
-def _first_record(path: Path) -> dict | None:
-    with open(path, "rb") as f:
-        raw = f.readline()
-    if not raw.endswith(b"\n"):
-        return None
-    try:
-        rec = json.loads(raw)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        return None
-    return rec if isinstance(rec, dict) else None
-
-
 def scan_file(path: str | Path) -> LogFile:
     p = Path(path)
     if not p.is_file():
         raise ReplayError(f"{p}: no such file")
     m = _PART_RE.match(p.name)
     stem, part = (m.group("stem"), int(m.group("part") or 0)) if m else (p.stem, 0)
-    first = _first_record(p)
+    first = flightlog.first_record(p)
     start = first if first is not None and first.get("kind") == "start" else None
     return LogFile(p, stem, part, start, p.stat().st_size)
 
@@ -119,7 +106,7 @@ def group_logs(paths: Sequence[str | Path]) -> list[RunLog]:
         if run is None:
             hint = "" if lf.part else " (empty, torn or not an apfd flight log?)"
             raise ReplayError(
-                f"{lf.path}: no start record{hint}; the first file of this run ({lf.stem}.jsonl) "
+                f"{lf.path}: no start record{hint}; the first file of this run ({lf.stem}{lf.path.suffix}) "
                 "holds the parameters: give it too")
         run.files.append(lf)
     for run in runs.values():

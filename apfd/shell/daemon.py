@@ -148,7 +148,8 @@ class Daemon:
         self.progress_file = log_dir / f".progress-{cfg.vehicle.id}.json"
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         self.flight_log = flightlog.FlightLog(log_dir, f"apfd-{cfg.vehicle.id}-{stamp}-{os.getpid()}",
-                                              cfg.log.max_bytes, cfg.log.keep_files, cfg.log.fsync_interval_s)
+                                              cfg.log.max_bytes, cfg.log.keep_files, cfg.log.fsync_interval_s,
+                                              encoding=cfg.log.flight_format)
         self.receiver = BeaconReceiver(self.keyring, self.table, report=log_drop, own_echoes=OWN_ECHOES)
         if self.keyring is None:
             msg = ("beacons are NOT authenticated (no beacon.key_file): anyone on the network can "

@@ -1,4 +1,11 @@
-"""The flight log: one JSONL file per run, every tick's inputs and outputs, every state change.
+"""The flight log: one file per run, every tick's inputs and outputs, every state change.
+
+Two encodings of the same records (``log.flight_format``): ``jsonl`` (``*.jsonl``, one JSON
+object per line, the default) and ``msgpack`` (``*.msgpack``: each record a MessagePack map
+behind a 4-byte little-endian length; floats stay float64, NaN and infinities included, so
+replay is bit-exact from either). MessagePack costs a seventh of ``json.dumps`` for a tick
+record with 100 neighbours (docs/performance.md, 1b); ``apfd-replay --export jsonl`` turns
+either into JSON lines for people and jq.
 
 Each record is one line, written and flushed to the kernel as a whole (a SIGKILL loses
 nothing written); a background thread fsyncs the file at least every ``fsync_interval_s``
@@ -13,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -20,6 +28,22 @@ from pathlib import Path
 from typing import Any, Iterator
 
 SCHEMA = 1
+ENCODINGS = {"jsonl": ".jsonl", "msgpack": ".msgpack"}  # encoding -> file suffix
+SUFFIXES = tuple(ENCODINGS.values())
+_LEN = struct.Struct("<I")
+MAX_RECORD_BYTES = 64 << 20  # a length beyond this is garbage, not a record
+
+
+def _packer():
+    import msgpack  # only where the msgpack encoding is chosen or read
+
+    return msgpack.Packer(use_bin_type=True, use_single_float=False).pack
+
+
+def encode_msgpack(record: dict[str, Any], pack=None) -> bytes:
+    """One framed MessagePack record: 4-byte little-endian length, then the map."""
+    body = (pack or _packer())(record)
+    return _LEN.pack(len(body)) + body
 
 
 class LogDirError(OSError):
@@ -44,7 +68,12 @@ class FlightLog:
 
     def __init__(self, directory: str | Path, stem: str, max_bytes: int = 50_000_000,
                  keep_files: int = 20, fsync_interval_s: float = 1.0,
-                 clock=time.monotonic, sync_thread: bool = True) -> None:
+                 clock=time.monotonic, sync_thread: bool = True, encoding: str = "jsonl") -> None:
+        if encoding not in ENCODINGS:
+            raise ValueError(f"flight-log encoding {encoding!r}: expected one of {', '.join(ENCODINGS)}")
+        self.encoding = encoding
+        self._suffix = ENCODINGS[encoding]
+        self._pack = _packer() if encoding == "msgpack" else None
         self.dir = check_dir(directory)
         self.stem = stem
         self.max_bytes = max_bytes
@@ -77,14 +106,15 @@ class FlightLog:
                 self._sync_locked()
                 self._file.close()
             suffix = "" if self._part == 0 else f".{self._part}"
-            self._path = self.dir / f"{self.stem}{suffix}.jsonl"
-            self._file = open(self._path, "a", encoding="utf-8", buffering=1 << 16)
+            self._path = self.dir / f"{self.stem}{suffix}{self._suffix}"
+            self._file = (open(self._path, "ab", buffering=1 << 16) if self._pack is not None
+                          else open(self._path, "a", encoding="utf-8", buffering=1 << 16))
             self._bytes = self._path.stat().st_size
             self._part += 1
         self._prune()
 
     def _prune(self) -> None:
-        files = sorted(self.dir.glob("*.jsonl"), key=lambda p: p.stat().st_mtime)
+        files = sorted((p for sfx in SUFFIXES for p in self.dir.glob(f"*{sfx}")), key=lambda p: p.stat().st_mtime)
         for old in files[: max(0, len(files) - self.keep_files)]:
             if old != self._path:
                 try:
@@ -93,7 +123,10 @@ class FlightLog:
                     pass
 
     def write(self, kind: str, record: dict[str, Any]) -> None:
-        line = json.dumps({"kind": kind, **record}, separators=(",", ":"), allow_nan=True) + "\n"
+        if self._pack is not None:
+            line = encode_msgpack({"kind": kind, **record}, self._pack)
+        else:
+            line = json.dumps({"kind": kind, **record}, separators=(",", ":"), allow_nan=True) + "\n"
         if self._bytes + len(line) > self.max_bytes and self._bytes > 0:
             self._open_next()
         self._file.write(line)
@@ -151,6 +184,9 @@ def read_numbered(path: str | Path, counts: ReadCounts | None = None) -> Iterato
     """(line number from 1, record) of one log file; a torn (incomplete) last line and a
     garbled line are skipped, never an error, and counted in ``counts``."""
     counts = counts if counts is not None else ReadCounts()
+    if str(path).endswith(ENCODINGS["msgpack"]):
+        yield from _read_msgpack(Path(path), counts)
+        return
     with open(path, "rb") as f:
         for lineno, raw in enumerate(f, 1):
             counts.bytes_read += len(raw)
@@ -162,6 +198,78 @@ def read_numbered(path: str | Path, counts: ReadCounts | None = None) -> Iterato
             except (json.JSONDecodeError, UnicodeDecodeError):
                 counts.garbled_lines += 1
                 continue  # a line garbled by a crash mid-write; the rest is still good
+
+
+def _read_msgpack(path: Path, counts: ReadCounts) -> Iterator[tuple[int, Any]]:
+    """Framed records, numbered from 1. A torn last frame ends the file (counted); a frame
+    that does not decode to a record is counted garbled and the reader looks for the next
+    frame that does, byte by byte (a crash mid-write leaves at most one such frame)."""
+    import msgpack
+
+    data = path.read_bytes()
+    counts.bytes_read += len(data)
+    pos, number, n = 0, 0, len(data)
+    while pos < n:
+        if pos + 4 > n:
+            counts.torn_lines += 1
+            return
+        (length,) = _LEN.unpack_from(data, pos)
+        end = pos + 4 + length
+        if length <= MAX_RECORD_BYTES and end > n:
+            counts.torn_lines += 1
+            return
+        rec = None
+        if length <= MAX_RECORD_BYTES:
+            try:
+                rec = msgpack.unpackb(data[pos + 4:end], raw=False, strict_map_key=False)
+            except (ValueError, msgpack.UnpackException):
+                rec = None
+        if isinstance(rec, dict) and "kind" in rec:
+            number += 1
+            yield number, rec
+            pos = end
+            continue
+        counts.garbled_lines += 1
+        pos += 1
+        while pos + 4 <= n:  # resynchronise on the next frame that decodes to a record
+            (length,) = _LEN.unpack_from(data, pos)
+            if length <= MAX_RECORD_BYTES and pos + 4 + length <= n:
+                try:
+                    cand = msgpack.unpackb(data[pos + 4:pos + 4 + length], raw=False, strict_map_key=False)
+                except (ValueError, msgpack.UnpackException):
+                    cand = None
+                if isinstance(cand, dict) and "kind" in cand:
+                    break
+            pos += 1
+        else:
+            return
+
+
+def first_record(path: str | Path) -> dict | None:
+    """The first record of a log file (its start record), reading no further; None if it has
+    none whole."""
+    with open(path, "rb") as f:
+        if str(path).endswith(ENCODINGS["msgpack"]):
+            head = f.read(4)
+            if len(head) < 4 or _LEN.unpack(head)[0] > MAX_RECORD_BYTES:
+                return None
+            body = f.read(_LEN.unpack(head)[0])
+            if len(body) < _LEN.unpack(head)[0]:
+                return None
+            import msgpack
+            try:
+                rec = msgpack.unpackb(body, raw=False, strict_map_key=False)
+            except (ValueError, msgpack.UnpackException):
+                return None
+        else:
+            raw = f.readline()
+            if not raw.endswith(b"\n"):
+                return None
+            try:
+                rec = json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                return None
+    return rec if isinstance(rec, dict) else None
 
 
 def read(path: str | Path) -> Iterator[dict[str, Any]]:
