@@ -6,8 +6,10 @@
   2 worker processes (fresh results directories), by wall time. Scaling efficiency =
   throughput(2) / (2 x throughput(1)); on a shared machine it measures the machine's free
   cores as much as Dask, so the load average goes beside it. ``utilisation`` is the workers'
-  busy time over workers x wall time: what Dask's scheduling, the batch round trips and the
-  ends of the run cost.
+  busy time over workers x wall time. The CPU figures count this process and its (reaped)
+  worker processes: runs per CPU-second with 2 workers over that with 1 is the scaling a
+  machine with free cores would see, and the share of that CPU spent in the engine is what
+  Dask, start-up and shutdown cost (start-up weighs more the smaller the sample).
 """
 
 from __future__ import annotations
@@ -35,21 +37,29 @@ def _dask_run(encounters: int, workers: int, seed: int) -> dict[str, Any]:
     import json
     with tempfile.TemporaryDirectory(prefix="apfd-bench-mc-") as tmp, contextlib.redirect_stdout(io.StringIO()):
         summary_path = Path(tmp) / "summary.json"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _tree_cpu_s()
         rc = cli.main([str(MODEL), "--encounters", str(encounters), "--seed", str(seed), "--workers", str(workers),
                        "--out", str(Path(tmp) / "out"), "--json", str(summary_path), "--quiet"])
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, _tree_cpu_s() - c0  # the workers are reaped by now
         if rc != 0:
             raise RuntimeError(f"apfd-mc exited {rc}")
         run = json.loads(summary_path.read_text())["run"]
     runs = run["runs_now"]
-    return {"workers": workers, "encounters": encounters, "runs": runs, "wall_s": wall,
+    return {"workers": workers, "encounters": encounters, "runs": runs, "wall_s": wall, "cpu_s": cpu,
+            "engine_cpu_s": run["run_cpu_s"], "engine_cpu_share": run["run_cpu_s"] / cpu if cpu > 0 else None,
+            "runs_per_cpu_s": runs / cpu if cpu > 0 else None,
             "run_wall_s": run["flying_wall_s"], "startup_s": run["startup_s"],
             "runs_per_s": run["encounter_runs_per_s"], "utilisation": run["worker_utilisation"],
             "load_average": os.getloadavg()}
 
 
-def measure(encounters: int = 24, serial_encounters: int = 16, seed: int = 99,
+def _tree_cpu_s() -> float:
+    """CPU seconds of this process and of its children that have ended (the Dask workers)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def measure(encounters: int = 48, serial_encounters: int = 40, seed: int = 2026,
             progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
     m = model_mod.load(MODEL)
     jobs = [(i, PRESETS, None) for i in range(serial_encounters)]
@@ -67,26 +77,34 @@ def measure(encounters: int = 24, serial_encounters: int = 16, seed: int = 99,
     progress(f"  dask, 2 workers: {two['runs_per_s']:.2f} runs/s")
     return {"model": str(MODEL.relative_to(REPO)), "presets": list(PRESETS), "serial": serial, "dask": [one, two],
             "scaling_efficiency_1_to_2": two["runs_per_s"] / (2.0 * one["runs_per_s"]),
+            "cpu_scaling_efficiency_1_to_2": two["runs_per_cpu_s"] / one["runs_per_cpu_s"],
             "encounters_per_hour_2_cores": 3600.0 * 2 * serial["runs_per_core_s"] / len(PRESETS)}
 
 
 def table(p: dict[str, Any]) -> tuple[str, list[str], list[list[str]]]:
     s = p["serial"]
     rows = [["serial (this process, CPU time)", "1", str(s["runs"]), f"{s['cpu_s']:.1f} CPU s",
-             f"{s['runs_per_core_s']:.2f} per core-s", "-", "-"]]
+             f"{s['runs_per_core_s']:.2f} per core-s", "-", "-", "-", "-"]]
     for d in p["dask"]:
         rows.append(["Dask LocalCluster", str(d["workers"]), str(d["runs"]),
                      f"{d['run_wall_s']:.1f} s (+{d['startup_s']:.1f} s start-up)",
                      f"{d['runs_per_s']:.2f} per s", f"{d['utilisation']:.0%}" if d["utilisation"] else "-",
+                     f"{d['cpu_s']:.1f} CPU s, {d['runs_per_cpu_s']:.2f} per CPU-s",
+                     f"{d['engine_cpu_share']:.0%}" if d.get("engine_cpu_share") else "-",
                      f"{d['load_average'][0]:.1f}"])
     return (f"8. Monte Carlo throughput ({p['model']}, presets {', '.join(p['presets'])}; scaling 1 -> 2 workers "
-            f"{p['scaling_efficiency_1_to_2']:.0%})",
-            ["executor", "workers", "encounter-runs", "time", "throughput", "workers busy", "load avg"], rows)
+            f"{p['scaling_efficiency_1_to_2']:.0%} by wall time, {p['cpu_scaling_efficiency_1_to_2']:.0%} by CPU)",
+            ["executor", "workers", "encounter-runs", "time", "throughput", "workers busy",
+             "all CPU (workers, scheduler, start-up)", "of it in the engine", "load avg"], rows)
 
 
 def targets(p: dict[str, Any]) -> list[tuple[str, str, str, bool | None]]:
     eff = p["scaling_efficiency_1_to_2"]
     per_hour = p["encounters_per_hour_2_cores"]
-    return [("(15) Dask scaling efficiency, 1 -> 2 workers", ">= 85 %", f"{eff:.0%}", eff >= 0.85),
+    cpu_eff = p["cpu_scaling_efficiency_1_to_2"]
+    return [("(15) Dask scaling efficiency, 1 -> 2 workers (wall time)", ">= 85 %",
+             f"{eff:.0%} (load average {p['dask'][1]['load_average'][0]:.1f} on 2 cores)", eff >= 0.85),
+            ("(15) Dask scaling efficiency, 1 -> 2 workers (runs per CPU-second)", ">= 85 %", f"{cpu_eff:.0%}",
+             cpu_eff >= 0.85),
             ("(15) encounters x 3 presets per hour on 2 free cores", ">= 20 000", f"{per_hour:,.0f}",
              per_hour >= 20_000)]

@@ -468,7 +468,10 @@ NOTES: dict[str, list[str]] = {
           "fast engine. 'Per core-s' counts this process's CPU time, so other load does not count;",
           "the Dask rows are wall time (1 and 2 worker processes on the same encounters), so their",
           "ratio, the scaling efficiency, is only as good as the machine's free cores (load average",
-          "beside it). 'Workers busy': run time inside the workers over workers x wall time."],
+          "beside it). 'Workers busy': run time inside the workers over workers x wall time. 'All CPU'",
+          "counts apfd-mc and its worker processes (start-up and shutdown included): runs per CPU-second",
+          "with 2 workers over 1 is the scaling free cores would give; 'in the engine' is the share of it",
+          "spent flying encounters, the rest is Dask, cluster start-up and the rows' round trips."],
 }
 
 AIRTIME_NOTES = [
