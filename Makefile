@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench paper suite safety-case clean
+.PHONY: demo test test-fast chromium bench paper suite safety-case clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -20,8 +20,14 @@ demo: $(STAMP)
 # The real-time tests mostly wait on real time (flights at 1x): four side by side keep the whole
 # suite under 10 minutes on 2 cores. `make test-fast` is the unit and property part (< 1 min).
 TEST_WORKERS ?= 4
-test: $(STAMP)
+test: $(STAMP) chromium
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal
+
+# The monitor page's test drives a real headless Chromium (Debian's package): installed here,
+# before the tests run side by side, rather than by a test under pytest's per-test timeout.
+# Where it cannot be installed (no root, no apt-get) that test says why and is skipped.
+chromium: $(STAMP)
+	@$(PY) -c 'from apfd.monitor import headless; print("chromium:", headless.ensure_chromium())' || true
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
