@@ -14,7 +14,6 @@ Everything stays on 127.0.0.0/8: beacons go to 127.255.255.255, MAVLink to 127.0
 from __future__ import annotations
 
 import asyncio
-import json
 import os
 import random
 import secrets
@@ -31,6 +30,7 @@ from typing import Any, Callable
 import yaml
 
 from apfd.core.geo import GeoOrigin
+from apfd.shell import flightlog
 from apfd.sim import children
 
 LOOPBACK_BROADCAST = "127.255.255.255"
@@ -181,11 +181,7 @@ def _read_truth(path: Path, origin: GeoOrigin) -> list[dict]:
     samples = []
     if not path.exists():
         return samples
-    for raw in path.read_text().splitlines():
-        try:
-            rec = json.loads(raw)
-        except json.JSONDecodeError:
-            continue  # torn last line of a killed process
+    for rec in flightlog.read(path):  # JSON lines; the torn last line of a killed process skipped
         n, e, d = origin.to_ned(rec["lat"], rec["lon"], rec["alt_m"])
         samples.append({**rec, "north_m": n, "east_m": e, "down_m": d})
     return samples
@@ -323,7 +319,6 @@ def plan_from_scenario(scenario, with_reference: bool = True, base_config: dict 
 
 def _progress_events(flight_logs: list[Path]) -> list[tuple[float, int]]:
     """(unix time, waypoints reached) whenever the daemon's mission index changed."""
-    from apfd.shell import flightlog
     events: list[tuple[float, int]] = []
     offset = None
     last = 0
