@@ -260,7 +260,7 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
 
 
-def markdown(*, summary: dict, collected: Collected, separation_m: float, model_path: str, seed: int,
+def markdown(*, summary: dict, collected: Collected, model: EncounterModel, model_path: str, seed: int,
              runs: list[dict], images: dict[str, Path], worst: list[dict], worst_dir: str, doc_dir: Path,
              sitl: dict | None, command: str, generated_utc: str, commit: str | None) -> str:
     c = collected
@@ -273,8 +273,9 @@ def markdown(*, summary: dict, collected: Collected, separation_m: float, model_
              f"({', '.join(f'`{p}`' for p in names)}), paired: the same encounter and engine seed for each preset, "
              "on the fast engine, measured from truth. `off` is no avoidance (every vehicle flies its route "
              "ignoring the others) and the reference for excess times. A loss of separation (LoS) is a true 3-D "
-             f"distance below {separation_m:g} m between two airborne vehicles; a deadlock is a vehicle not landed "
+             f"distance below {model.separation_m:g} m between two airborne vehicles; a deadlock is a vehicle not landed "
              "within 3x its time without avoidance.", ""]
+    lines += model_lines(model, model_path)
     lines += ["## P(LoS) per encounter", ""]
     rows = []
     for p in names:
@@ -360,6 +361,25 @@ def markdown(*, summary: dict, collected: Collected, separation_m: float, model_
               f"`apfd-mc {model_path} --seed {seed} ...` or a file of `{worst_dir}/`; how it all works: "
               "[monte-carlo.md](monte-carlo.md).", ""]
     return "\n".join(lines)
+
+
+def _dist_text(d) -> str:
+    inner = f"{d.lo:g}" if d.lo == d.hi else f"uniform {d.lo:g} .. {d.hi:g}"
+    return inner if d.p >= 1.0 else f"{inner} with probability {d.p:g}, else {d.otherwise:g}"
+
+
+def model_lines(model: EncounterModel, model_path: str) -> list[str]:
+    """The model as flown (from the results directory, not today's file)."""
+    counts = ", ".join(f"{n}: {w:.0%}" for n, w in model.vehicle_count)
+    rows = [["vehicles per encounter", counts]]
+    rows += [[key, _dist_text(d)] for key, d in model.factors.items()]
+    rows += [[k, f"{getattr(model, k):g}"] for k in ("separation_m", "min_start_separation_m", "max_time_to_cpa_s",
+                                                     "leg_after_cpa_m", "min_destination_separation_m")]
+    return ["## The encounter model", "",
+            f"`{model_path}` as flown ({model.description}); every key is explained in the file itself, the "
+            "geometry in `apfd/mc/sampling.py`. Vehicle 0 is the own vehicle and always avoids; the others are "
+            "intruders, each non-cooperative (beacons, does not avoid) or hovering with the probabilities below.", ""] \
+        + _table(["factor", "distribution"], rows) + [""]
 
 
 def boundary_lines(c: Collected, names: Sequence[str]) -> list[str]:
