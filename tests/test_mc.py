@@ -290,3 +290,41 @@ def test_later_presets_reuse_the_stored_reference(tmp_path):
     assert run_cli(tmp_path, mp, 2, "--presets", "off,safe", "--resume", out="split") == 0
     assert store.canonical_rows(tmp_path / "split" / store.RESULTS) == \
         store.canonical_rows(tmp_path / "both" / store.RESULTS)
+
+
+@pytest.mark.slow
+def test_safety_case_renders_a_run(tmp_path):
+    """tools/safety_case --no-run on a small run: the report, its JSON, the plots, and worst
+    encounters that re-run exactly."""
+    import subprocess
+    import sys
+    from apfd.sim import scenario as scenario_mod
+    mp = write_model(tmp_path, short_model())
+    assert run_cli(tmp_path, mp, 4, out="res") == 0
+    docs, worst = tmp_path / "docs", tmp_path / "worst"
+    proc = subprocess.run([sys.executable, str(REPO / "tools/safety_case"), "--results", str(tmp_path / "res"),
+                           "--no-run", "--worst", "3", "--docs", str(docs), "--worst-dir", str(worst)],
+                          capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    md = (docs / "safety-case.md").read_text()
+    for heading in ("## The encounter model", "## P(LoS) per encounter", "## Deadlocks and excess time",
+                    "## LoS rate against each factor", "worst encounters of `safe`", "## The run"):
+        assert heading in md
+    assert "4 encounters" in md and "GENERATED" in md
+    summary = json.loads((docs / "safety-case.json").read_text())["summary"]
+    assert summary["encounters"] == 4
+    assert len(list((docs / "img").glob("mc-*.png"))) == len(__import__("apfd.mc.report").mc.report.FACTORS) + 1
+    index = json.loads((worst / "index.json").read_text())
+    assert 3 <= len(index["encounters"]) <= 4
+    rows = {(json.loads(l)["i"], json.loads(l)["preset"]): json.loads(l)
+            for l in (tmp_path / "res" / store.RESULTS).read_text().splitlines()}
+    for e in index["encounters"]:
+        scen = scenario_mod.load(worst / e["file"])
+        from apfd.sim.cli import evaluate_pair, run_pair
+        rep = evaluate_pair(scen, *run_pair(scen, e["seed"]))
+        assert round(rep.min_separation_m, 3) == rows[(e["encounter"], "safe")]["min_sep_m"]
+    assert cli.main([str(mp), "--encounters", "1", "--workers", "0", "--out", str(tmp_path / "none"), "--quiet",
+                     "--presets", "off"]) == 0
+    bad = subprocess.run([sys.executable, str(REPO / "tools/safety_case"), "--results", str(tmp_path / "none"),
+                          "--no-run", "--docs", str(docs)], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert bad.returncode == 2 and "no encounter has a row for every preset" in bad.stderr
