@@ -321,6 +321,9 @@ def markdown(*, summary: dict, collected: Collected, model: EncounterModel, mode
                      str(e["vehicles"]), _n(e["median"]), _n(e["p90"]), _n(e["p99"]), _n(e["max"])])
     lines += _table(["preset", "deadlocks", "rate", "95 % CI", "avoiding vehicles", "excess median (s)", "p90 (s)",
                      "p99 (s)", "max (s)"], rows)
+    lines += ["", "Excess time: each avoiding vehicle's time from the start to touchdown, minus the same vehicle's "
+              "in `off` (so the difference between two presets is the difference of their flight times). A vehicle "
+              "that never landed has none: it is counted under deadlocks instead."]
     if "excess-time" in images:
         lines += ["", f"![excess time]({_rel(images['excess-time'], doc_dir)})", ""]
     lines += ["## LoS rate against each factor of the model", "",
