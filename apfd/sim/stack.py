@@ -29,6 +29,7 @@ from typing import Any, Callable
 
 import yaml
 
+from apfd.config import NAMED_PARAMS
 from apfd.core.geo import GeoOrigin
 from apfd.shell import flightlog
 from apfd.sim import children
@@ -301,7 +302,7 @@ def plan_from_scenario(scenario, with_reference: bool = True, base_config: dict 
                                "altitude_m, start_altitude_m or start_delay_s yet (use --engine fast)"])
         apf: dict[str, Any] = {"preset": scenario.preset}
         over = scenario.overrides()
-        named = {k: over.pop(k) for k in ("v_max", "d0", "ds", "alpha", "time_to_react") if k in over}
+        named = {k: over.pop(k) for k in NAMED_PARAMS if k in over}
         apf.update(named)
         if v.v_max is not None:
             apf["v_max"] = v.v_max
