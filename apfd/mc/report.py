@@ -207,6 +207,25 @@ def write_worst(c: Collected, model: EncounterModel, seed: int, preset: str, out
     return entries
 
 
+def verify(path: Path, model: EncounterModel, seed: int, presets: Sequence[str], k: int) -> dict[str, Any]:
+    """Fly ``k`` encounters again (spread over the complete ones) with this code and compare every
+    preset's row with the stored one, timing fields aside: did the code that renders the report,
+    and every invocation that flew parts of the run, fly the same encounters the same way?"""
+    from apfd.mc.runner import run_encounter
+    from apfd.mc.store import TIMING_FIELDS
+    complete = [i for i, f in enumerate(stats.complete_encounters(path, presets)) if f]
+    picked = sorted({complete[int(j * len(complete) / k)] for j in range(k)}) if complete and k > 0 else []
+    stored = {(r["i"], r["preset"]): r for r in read_rows(path) if r["i"] in set(picked) and r["preset"] in presets}
+    differing = []
+    for i in picked:
+        for r in run_encounter(model, seed, i, presets):
+            old = stored[(i, r["preset"])]
+            keys = sorted(key for key in set(r) | set(old) if key not in TIMING_FIELDS and r.get(key) != old.get(key))
+            if keys:
+                differing.append({"encounter": i, "preset": r["preset"], "fields": keys})
+    return {"encounters": len(picked), "rows": len(picked) * len(presets), "differing": differing}
+
+
 # --------------------------------------------------------------------------------------
 # Targets and markdown
 
@@ -262,7 +281,8 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def markdown(*, summary: dict, collected: Collected, model: EncounterModel, model_path: str, seed: int,
              runs: list[dict], images: dict[str, Path], worst: list[dict], worst_dir: str, doc_dir: Path,
-             sitl: dict | None, command: str, generated_utc: str, commit: str | None) -> str:
+             sitl: dict | None, command: str, generated_utc: str, commit: str | None,
+             verified: dict | None = None) -> str:
     c = collected
     P = summary["presets"]
     names = c.presets
@@ -358,6 +378,14 @@ def markdown(*, summary: dict, collected: Collected, model: EncounterModel, mode
     if sitl:
         lines += sitl_lines(sitl)
     lines += run_lines(runs, c)
+    if verified is not None:
+        bad = verified["differing"]
+        lines += [f"Re-flown when this report was made (code `{commit or '?'}`): {verified['encounters']} encounters "
+                  f"spread over the run, every preset: " + ("all {0} rows identical to the stored ones (timing "
+                                                             "aside).".format(verified["rows"]) if not bad else
+                  f"**{len(bad)} of {verified['rows']} rows differ** ("
+                  + "; ".join(f"encounter {d['encounter']} {d['preset']}: {', '.join(d['fields'])}" for d in bad[:5])
+                  + ")."), ""]
     lines += ["## Reproduce", "",
               f"`make safety-case` (= `{command} --encounters 20000`: flies into `out/mc/safety-case/`, resumable, then "
               f"renders); `{command} --results DIR --no-run` renders an existing run. Any one encounter: "
