@@ -262,3 +262,139 @@ def test_bad_command_line_is_a_clear_error_and_exit_2(args, expected):
     assert res.returncode == 2, res.stdout + res.stderr
     assert expected in res.stderr, res.stderr
     assert "Traceback" not in res.stderr
+
+
+# --- hostile files for apfd-replay and the simulators (issue 12 §3) -----------------------
+# Each: exit 2, one line on stderr naming the problem, no traceback, in bounded time and
+# memory (a subprocess with an address-space limit, so an attempted huge allocation fails
+# the test instead of the machine).
+
+import dataclasses as _dc
+import json
+import resource
+import subprocess
+import sys
+
+from apfd.core.apf import ApfParams
+
+MEMORY_LIMIT_BYTES = 2 << 30  # 2 GiB of address space: numpy, matplotlib and pymavlink fit
+
+
+def _limit_memory() -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT_BYTES, MEMORY_LIMIT_BYTES))
+
+
+def run_tool(module: str, args: list[str], timeout_s: float = 90.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
+                          timeout=timeout_s, preexec_fn=_limit_memory)
+
+
+def assert_one_line_exit_2(res: subprocess.CompletedProcess, expected: str) -> None:
+    assert res.returncode == 2, (res.returncode, res.stdout[-2000:], res.stderr[-3000:])
+    assert "Traceback" not in res.stderr, res.stderr[-3000:]
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and expected in lines[0], lines[:5]
+
+
+def _start_record(**params) -> dict:
+    p = _dc.asdict(ApfParams())
+    p.update(params)
+    return {"kind": "start", "schema": flightlog.SCHEMA, "vehicle_id": 3, "epoch": 1, "params": p,
+            "mode": "normal", "mission": {"arrival_radius_m": 1.0, "altitude_m": 10.0},
+            "wall_time_s": 1.7e9, "t_s": 100.0}
+
+
+def _flightlog(tmp_path: Path, lines: list[str], name: str = "apfd-3-20250101-000000-1.jsonl") -> Path:
+    p = tmp_path / name
+    p.write_text("".join(line + "\n" for line in lines))
+    return p
+
+
+def _synthetic_flight(tmp_path: Path) -> Path:
+    from test_replay import write_synthetic_log
+    return write_synthetic_log(tmp_path, n_ticks=20)
+
+
+def test_replay_a_json_line_of_100000_nested_brackets(tmp_path):
+    good = _synthetic_flight(tmp_path)
+    lines = good.read_text().splitlines()
+    lines.insert(3, "[" * 100_000)
+    (tmp_path / "x").mkdir()
+    bad = _flightlog(tmp_path / "x", lines)
+    res = run_tool("apfd.replay.cli", [str(bad), "--no-progress"])
+    # The line is garbled (counted, skipped); the rest of the flight replays.
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert "garbled" in res.stdout, res.stdout
+    only = _flightlog(tmp_path, ["[" * 100_000])
+    assert_one_line_exit_2(run_tool("apfd.replay.cli", [str(only), "--no-progress"]), "not an apfd flight log")
+
+
+@pytest.mark.parametrize("params,expected", [
+    ({"v_max": "fast"}, "params.v_max = 'fast': expected a finite number"),
+    ({"alpha": 1e308}, "params.alpha = 1e+308: expected a number > 0 and <= 10"),
+    ({"stale_speed_m_s": -2.0}, "params.stale_speed_m_s = -2.0: expected a number > 0"),
+], ids=["v_max_fast", "alpha_1e308", "stale_speed_negative"])
+def test_replay_a_start_record_with_invalid_parameters(tmp_path, params, expected):
+    p = _flightlog(tmp_path, [json.dumps(_start_record(**params))])
+    assert_one_line_exit_2(run_tool("apfd.replay.cli", [str(p), "--no-progress"]), expected)
+
+
+def test_replay_a_start_record_without_ticks_is_bad_input(tmp_path):
+    p = _flightlog(tmp_path, [json.dumps(_start_record())])
+    assert_one_line_exit_2(run_tool("apfd.replay.cli", [str(p), "--no-progress"]), "no tick records")
+
+
+@pytest.mark.parametrize("option", ["--plot", "--json", "--csv"])
+def test_replay_output_to_a_missing_directory(tmp_path, option):
+    good = _synthetic_flight(tmp_path)
+    target = tmp_path / "no" / "such" / ("plots" if option == "--plot" else "out.file")
+    res = run_tool("apfd.replay.cli", [str(good), option, str(target), "--no-progress"])
+    assert_one_line_exit_2(res, f"{option} {target}")
+
+
+def test_replay_a_30_byte_tlog(tmp_path):
+    p = tmp_path / "short.tlog"
+    p.write_bytes(bytes(range(30)))
+    assert_one_line_exit_2(run_tool("apfd.replay.cli", [str(p), "--no-progress"]), "short.tlog")
+
+
+def _tlog_with_a_packet_20_years_later(path: Path) -> None:
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    t0_us = 1_700_000_000 * 1_000_000
+    with open(path, "wb") as f:
+        for i in range(50):
+            for sysid in (1, 2):
+                m.srcSystem = sysid
+                msg = mav.MAVLink_global_position_int_message(i * 200, int((39.48 + 0.0001 * i * sysid) * 1e7),
+                                                                int(-0.34 * 1e7), 30_000, 10_000, 100, 0, 0, 0)
+                f.write(int(t0_us + i * 200_000).to_bytes(8, "big") + msg.pack(m))
+        late = mav.MAVLink_global_position_int_message(0, int(39.48 * 1e7), int(-0.34 * 1e7), 30_000, 10_000, 0, 0, 0, 0)
+        m.srcSystem = 1
+        f.write(int(t0_us + 20 * 365 * 86400 * 1_000_000).to_bytes(8, "big") + late.pack(m))
+
+
+def test_replay_a_tlog_with_one_packet_20_years_later(tmp_path):
+    p = tmp_path / "late.tlog"
+    _tlog_with_a_packet_20_years_later(p)
+    res = run_tool("apfd.replay.cli", [str(p), "--no-progress", "--json", str(tmp_path / "out.json")])
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr[-3000:]
+    doc = json.loads((tmp_path / "out.json").read_text())
+    assert doc["time_gaps"] and doc["time_gaps"][0]["skipped_s"] > 19 * 365 * 86400, doc.get("time_gaps")
+    assert "time gap" in res.stdout
+
+
+def test_sim_circle_of_1000_vehicles_is_refused_with_an_estimate(tmp_path):
+    scen = tmp_path / "big.yaml"
+    scen.write_text("circle: {n: 1000}\n")
+    res = run_tool("apfd.sim.cli", [str(scen), "--no-reference"])
+    assert_one_line_exit_2(res, "--allow-long-run")
+    assert "estimated" in res.stderr
+
+
+def test_sim_not_utf8_scenario(tmp_path):
+    scen = tmp_path / "latin1.yaml"
+    scen.write_bytes(b"name: caf\xe9\nvehicles: []\n")
+    res = run_tool("apfd.sim.cli", [str(scen), "--no-reference"])
+    assert res.returncode == 2 and "not UTF-8" in res.stderr and "Traceback" not in res.stderr, res.stderr

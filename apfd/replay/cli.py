@@ -101,6 +101,20 @@ def _outputs(args: argparse.Namespace, doc: dict, say: Callable[[str], None],
         _write_json(doc, args.json)
 
 
+def check_outputs(args: argparse.Namespace) -> None:
+    """Refuse before any work an output that cannot be written: its directory must exist."""
+    for option, value, is_dir in (("--plot", args.plot, True), ("--json", args.json, False),
+                                  ("--csv", args.csv, False)):
+        if not value or value == "-":
+            continue
+        path = Path(value)
+        where = path.parent if not (is_dir and path.is_dir()) else path
+        if is_dir and path.exists() and not path.is_dir():
+            raise ReplayError(f"{option} {value}: exists and is not a directory")
+        if not where.is_dir():
+            raise ReplayError(f"{option} {value}: directory {where} does not exist")
+
+
 def run_flightlogs(args: argparse.Namespace, paths: list[str]) -> int:
     runs = group_logs(paths)
     if not runs:
@@ -118,6 +132,9 @@ def run_flightlogs(args: argparse.Namespace, paths: list[str]) -> int:
             reps.append(replay_run(run, run_cf, bar))
     finally:
         bar.close()
+    for rep in reps:  # nothing replayed is not "not bit-exact" (exit 1): the input is unusable
+        if rep.ticks == 0:
+            raise ReplayError(f"{rep.run.name}: a start record but no tick records: nothing to replay")
     vehicles = sorted({r.run.vehicle_id for r in reps})
     say = _say(args)
     say(f"apfd-replay: {len(reps)} run(s) of vehicle(s) {', '.join(map(str, vehicles))}")
@@ -146,6 +163,9 @@ def run_tlogs(args: argparse.Namespace, paths: list[str]) -> int:
         bar.close()
     say = _say(args)
     say(report.format_tlog(doc))
+    for gap in doc["time_gaps"]:
+        say(f"note: a time gap of {gap['skipped_s']:.0f} s after Unix time {gap['after_unix_s']:.1f} "
+            f"was skipped (shortened to {tlog.KEPT_GAP_S:g} s): gaps over {tlog.MAX_GAP_S:g} s are not flown")
     _outputs(args, doc, say, lambda d: plots.plot_tlog(g, tracks, reps, d), lambda path: report.write_tlog_csv(reps, path))
     return EXIT_OK
 
@@ -155,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     tlogs = [p for p in args.logs if p.lower().endswith(".tlog")]
     logs = [p for p in args.logs if not p.lower().endswith(".tlog")]
     try:
+        check_outputs(args)
         if tlogs and logs:
             raise ReplayError("give either apfd flight logs or .tlog files, not both at once")
         if tlogs:

@@ -24,7 +24,7 @@ from apfd import config as config_mod
 from apfd.core import tick
 from apfd.core.apf import ApfParams, ControllerMemory, Target
 from apfd.core.mission import Mission, Progress
-from apfd.core.presets import make_params
+from apfd.core.presets import PRESETS, make_params
 from apfd.core.rounding import rounded as _r
 from apfd.core.supervisor import COMMANDING
 from apfd.replay.progress import ProgressBar
@@ -153,7 +153,17 @@ def recorded_params(start: dict) -> ApfParams:
     if unknown:
         raise ReplayError(f"the log's controller parameters {unknown} are unknown to this apfd version: "
                           "replay with the apfd version that flew it")
-    return ApfParams(**raw)
+    # The ranges a config must meet (a log is a file like any other); not the rules between
+    # parameters: what flew is replayed as it flew.
+    problems: list[str] = []
+    values = config_mod.check_apf_values({k: v for k, v in raw.items() if k != "preset"}, "params",
+                                         "start record", problems)
+    if raw.get("preset", "paper") not in PRESETS:
+        problems.append(f"start record: params.preset = {config_mod.show(raw.get('preset'))}: "
+                        f"expected one of {sorted(PRESETS)}")
+    if problems:
+        raise ReplayError("; ".join(problems))
+    return ApfParams(**{**values, "preset": raw.get("preset", "paper")})
 
 
 def _config_base(params: ApfParams) -> dict[str, Any]:

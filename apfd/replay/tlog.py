@@ -106,13 +106,59 @@ def _mavutil():
     return mavutil
 
 
+def _messages(path: str | Path, kind: str, on_message: Callable[[Any, float], None]) -> None:
+    """Hand every ``kind`` message of one tlog to ``on_message`` (with the percent read). pymavlink's own failures
+    on a file that is not a tlog (a 30-byte file: AttributeError deep inside it) become
+    TlogError naming the file: past this line nothing about the file is trusted."""
+    mavutil = _mavutil()
+    try:
+        conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
+    except Exception as exc:  # noqa: BLE001 - a foreign parser on a hostile file
+        raise TlogError(f"{path}: not a readable tlog ({type(exc).__name__}: {str(exc)[:80]})") from None
+    try:
+        while True:
+            try:
+                msg = conn.recv_match(type=kind, blocking=False)
+            except Exception as exc:  # noqa: BLE001
+                raise TlogError(f"{path}: not a readable tlog ({type(exc).__name__}: {str(exc)[:80]})") from None
+            if msg is None:
+                return
+            on_message(msg, conn.percent)
+    finally:
+        conn.close()
+
+
+MAX_GAP_S = 60.0  # a longer silence in a tlog is skipped (a reconnect days later, a bad clock)
+KEPT_GAP_S = 1.0  # what a skipped gap shrinks to
+
+
+def skip_time_gaps(fixes: dict[int, Fixes]) -> tuple[dict[int, Fixes], list[dict[str, float]], Callable[[float], float]]:
+    """Every silence longer than :data:`MAX_GAP_S` across all vehicles shrunk to
+    :data:`KEPT_GAP_S`: (fixes with shifted times, the gaps skipped, the time map).
+
+    The separations and the counterfactual run on a grid over the tlog's time span: one
+    packet stamped 20 years later would make that grid 6e9 samples (47 GiB). The vehicles'
+    relative timing is kept; the summary notes each gap.
+    """
+    times = sorted({r[0] for f in fixes.values() for r in f.rows})
+    gaps = [(a, b) for a, b in zip(times, times[1:]) if b - a > MAX_GAP_S]
+    if not gaps:
+        return fixes, [], lambda t: t
+    cuts = [(b, b - a - KEPT_GAP_S) for a, b in gaps]
+
+    def shift(t: float) -> float:
+        return t - sum(skipped for at, skipped in cuts if t >= at)
+
+    out = {sid: dataclasses.replace(f, rows=[(shift(r[0]), *r[1:]) for r in f.rows]) for sid, f in fixes.items()}
+    return out, [{"after_unix_s": a, "skipped_s": b - a - KEPT_GAP_S} for a, b in gaps], shift
+
+
 def read(paths: Sequence[str | Path], on_progress: Callable[[float, str], None] | None = None) -> dict[int, Fixes]:
     """Every vehicle's position fixes from one or more tlogs, merged by system id.
 
     A packet seen twice (the same vehicle in two ground stations' tlogs) is kept once. A
     torn end (the ground station killed mid-write) is simply the end.
     """
-    mavutil = _mavutil()
     tracks: dict[int, Fixes] = {}
     seen: set[tuple] = set()
     samples: dict[int, list[tuple]] = {}
@@ -120,30 +166,26 @@ def read(paths: Sequence[str | Path], on_progress: Callable[[float, str], None] 
         p = Path(path)
         if not p.is_file():
             raise TlogError(f"{p}: no such file")
-        conn = mavutil.mavlink_connection(str(p), dialect="ardupilotmega", robust_parsing=True)
-        try:
-            n = 0
-            while True:
-                msg = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=False)
-                if msg is None:
-                    break
-                n += 1
-                if on_progress is not None and n % 500 == 0:
-                    on_progress((i + conn.percent / 100.0) / len(paths), f"reading {p.name}")
-                sysid = msg.get_srcSystem()
-                if sysid in GCS_SYSIDS:
-                    continue
-                key = (sysid, msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz)
-                if key in seen:
-                    tracks.setdefault(sysid, Fixes(sysid)).duplicates += 1
-                    continue
-                seen.add(key)
-                tracks.setdefault(sysid, Fixes(sysid))
-                samples.setdefault(sysid, []).append(
-                    (float(msg._timestamp), msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
-                     msg.relative_alt * 1e-3, (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)))
-        finally:
-            conn.close()
+        counted = [0]
+
+        def on_fix(msg: Any, percent: float, i: int = i, p: Path = p) -> None:
+            counted[0] += 1
+            if on_progress is not None and counted[0] % 500 == 0:
+                on_progress((i + percent / 100.0) / len(paths), f"reading {p.name}")
+            sysid = msg.get_srcSystem()
+            if sysid in GCS_SYSIDS:
+                return
+            key = (sysid, msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz)
+            if key in seen:
+                tracks.setdefault(sysid, Fixes(sysid)).duplicates += 1
+                return
+            seen.add(key)
+            tracks.setdefault(sysid, Fixes(sysid))
+            samples.setdefault(sysid, []).append(
+                (float(msg._timestamp), msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                 msg.relative_alt * 1e-3, (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)))
+
+        _messages(p, "GLOBAL_POSITION_INT", on_fix)
     for sysid, rows in samples.items():
         rows.sort(key=lambda r: r[0])
         tracks[sysid].rows = [r for r in rows if -90.0 <= r[1] <= 90.0 and -180.0 <= r[2] <= 180.0
@@ -400,27 +442,26 @@ def summary(paths: Sequence[str | Path], tracks: dict[int, Track], duplicates: d
 
 
 
-def read_traffic(paths: Sequence[str | Path], origin: GeoOrigin) -> dict[tuple[int, int], Track]:
+def read_traffic(paths: Sequence[str | Path], origin: GeoOrigin,
+                 shift: Callable[[float], float] = lambda t: t) -> dict[tuple[int, int], Track]:
     """apfd's neighbours as each vehicle reported them: ADSB_VEHICLE in apfd's ICAO block
     (:mod:`apfd.core.adsb`), keyed (reporting system id, neighbour's sender id), NED about
     ``origin``. Other ADS-B traffic is not a vehicle of the swarm and is left out. What the
     flight-log export writes; a ground station's tlog of an apfd swarm holds it too."""
-    mavutil = _mavutil()
     rows: dict[tuple[int, int], list[tuple]] = {}
+
+    def on_report(msg: Any, _percent: float) -> None:
+        sender = adsb.sender_of(msg.ICAO_address)
+        if sender is None or msg.get_srcSystem() in GCS_SYSIDS:
+            return
+        h = math.radians(msg.heading / 100.0)
+        v = msg.hor_velocity / 100.0
+        rows.setdefault((msg.get_srcSystem(), sender), []).append(
+            (shift(float(msg._timestamp)), msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude * 1e-3,
+             (v * math.cos(h), v * math.sin(h), -msg.ver_velocity / 100.0)))
+
     for path in paths:
-        conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
-        try:
-            while (msg := conn.recv_match(type="ADSB_VEHICLE", blocking=False)) is not None:
-                sender = adsb.sender_of(msg.ICAO_address)
-                if sender is None or msg.get_srcSystem() in GCS_SYSIDS:
-                    continue
-                h = math.radians(msg.heading / 100.0)
-                v = msg.hor_velocity / 100.0
-                rows.setdefault((msg.get_srcSystem(), sender), []).append(
-                    (float(msg._timestamp), msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude * 1e-3,
-                     (v * math.cos(h), v * math.sin(h), -msg.ver_velocity / 100.0)))
-        finally:
-            conn.close()
+        _messages(path, "ADSB_VEHICLE", on_report)
     out = {}
     for key, samples in sorted(rows.items()):
         samples.sort(key=lambda r: r[0])
@@ -450,12 +491,18 @@ def analyse(paths: Sequence[str | Path], params: ApfParams, sets: Sequence[str] 
     if not 1.0 <= rate_hz <= 100.0:
         raise TlogError(f"rate {rate_hz!r} Hz: expected 1..100")
     fixes = read(paths, on_progress)
+    if not fixes:
+        raise TlogError(f"{', '.join(map(str, paths))}: no GLOBAL_POSITION_INT with a position fix")
+    fixes, gaps, shift = skip_time_gaps(fixes)
     origin, tracks = build(fixes)
-    traffic = read_traffic(paths, origin)
+    traffic = read_traffic(paths, origin, shift)
     if len(tracks) < 2 and not traffic:
         raise TlogError(f"only one vehicle (system id {', '.join(map(str, tracks))}) and no apfd traffic "
                         "in the tlog(s): separations need two or more")
     g = grid(tracks, rate_hz)
     prs = pairs(g, float(g.t_s[0])) + traffic_pairs(tracks, traffic, rate_hz, float(g.t_s[0]))
     reps = counterfactual(tracks, params, target, rate_hz, avoid=avoid, on_progress=on_progress)
-    return summary(paths, tracks, {sid: f.duplicates for sid, f in fixes.items()}, origin, prs, reps, params, sets, target, rate_hz), tracks, g, reps
+    doc = summary(paths, tracks, {sid: f.duplicates for sid, f in fixes.items()}, origin, prs, reps, params, sets,
+                  target, rate_hz)
+    doc["time_gaps"] = gaps
+    return doc, tracks, g, reps

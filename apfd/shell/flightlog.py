@@ -180,6 +180,9 @@ class ReadCounts:
     bytes_read: int = 0  # by every read with these counts (several files: their sum)
 
 
+MAX_LINE_BYTES = 16 << 20  # a tick record with 4096 neighbours is ~1.5 MB; longer is not ours
+
+
 def read_numbered(path: str | Path, counts: ReadCounts | None = None) -> Iterator[tuple[int, Any]]:
     """(line number from 1, record) of one log file; a torn (incomplete) last line and a
     garbled line are skipped, never an error, and counted in ``counts``."""
@@ -188,16 +191,26 @@ def read_numbered(path: str | Path, counts: ReadCounts | None = None) -> Iterato
         yield from _read_msgpack(Path(path), counts)
         return
     with open(path, "rb") as f:
-        for lineno, raw in enumerate(f, 1):
+        lineno = 0
+        while raw := f.readline(MAX_LINE_BYTES):
+            lineno += 1
             counts.bytes_read += len(raw)
             if not raw.endswith(b"\n"):
-                counts.torn_lines += 1
-                return  # torn last line from a kill or power cut
+                if len(raw) < MAX_LINE_BYTES:
+                    counts.torn_lines += 1
+                    return  # torn last line from a kill or power cut
+                while (rest := f.readline(MAX_LINE_BYTES)) and not rest.endswith(b"\n"):
+                    counts.bytes_read += len(rest)  # an over-long line: skipped in bounded memory
+                counts.bytes_read += len(rest)
+                counts.garbled_lines += 1
+                continue
             try:
                 yield lineno, json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError):
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+                # A line garbled by a crash mid-write (or nested past the parser's depth:
+                # no record is); the rest is still good.
                 counts.garbled_lines += 1
-                continue  # a line garbled by a crash mid-write; the rest is still good
+                continue
 
 
 def _read_msgpack(path: Path, counts: ReadCounts) -> Iterator[tuple[int, Any]]:
@@ -262,12 +275,12 @@ def first_record(path: str | Path) -> dict | None:
             except (ValueError, msgpack.UnpackException):
                 return None
         else:
-            raw = f.readline()
+            raw = f.readline(MAX_LINE_BYTES)
             if not raw.endswith(b"\n"):
                 return None
             try:
                 rec = json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError):
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
                 return None
     return rec if isinstance(rec, dict) else None
 

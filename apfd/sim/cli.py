@@ -173,6 +173,40 @@ def sweep(path: str, overrides: Sequence[str], key: str, values: Sequence[float]
 
 # --------------------------------------------------------------------------------------
 
+# CPU seconds per vehicle pair and control tick, measured on this VM (circle of 64, safe,
+# 1 core: fast 79.5 s, batch 51.2 s over 64 x 64 pairs x 10 Hz x the 191 s estimate_time_s).
+SECONDS_PER_PAIR_TICK = {"fast": 1.0e-5, "batch": 6.3e-6}
+WARN_RUN_S = 60.0
+MAX_RUN_S = 1800.0  # past this an explicit --allow-long-run
+
+
+def estimate_run_s(scen: scenario_mod.Scenario, engine: str) -> float:
+    """Wall time one run will take: every vehicle against every other at 10 Hz over the
+    scenario's estimated duration (fast, batch); the stack engine flies in real time."""
+    from apfd.sim import fast
+    sim_s = scen.max_time_s or fast.estimate_time_s(scen)
+    if engine == "stack":
+        return sim_s
+    n = len(scen.vehicles)
+    return SECONDS_PER_PAIR_TICK[engine] * n * n * sim_s * fast.CONTROL_HZ
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def check_run_time(scen: scenario_mod.Scenario, engine: str, runs: int, allow_long: bool,
+                   progress: Progress) -> None:
+    """Warn about a long run; refuse one past MAX_RUN_S unless allowed (a ConfigError)."""
+    est = estimate_run_s(scen, engine) * runs
+    what = f"{len(scen.vehicles)} vehicles, {runs} run(s) with the {engine} engine: estimated {_duration(est)}"
+    if est > MAX_RUN_S and not allow_long:
+        raise ConfigError([f"{scen.source}: {what}, more than {_duration(MAX_RUN_S)}: give --allow-long-run "
+                           "to fly it anyway (fewer vehicles, or --engine batch, are quicker)"])
+    if est > WARN_RUN_S:
+        progress(f"{what}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="apfd-sim", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -190,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-reference", action="store_true", help="skip the reference run (no excess times)")
     p.add_argument("--strict", action="store_true", help="exit 1 on a loss of separation or a deadlock")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--allow-long-run", action="store_true",
+                   help=f"fly a run estimated to take longer than {_duration(MAX_RUN_S)}")
     return p
 
 
@@ -198,9 +234,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     progress: Progress = _quiet if args.quiet else _stderr
     try:
         scen = scenario_mod.load(args.scenario, tuple(args.overrides))
+        runs = 1 if args.no_reference else 2
         if args.sweep:
             key, values = parse_sweep(args.sweep)
             scenario_mod.load(args.scenario, tuple(args.overrides) + (f"{key}={values[0]}",))  # check the key early
+            runs *= len(values)
+        check_run_time(scen, args.engine, runs, args.allow_long_run, progress)
     except ConfigError as exc:
         for line in exc.problems:
             print(f"apfd-sim: {line}", file=sys.stderr)
