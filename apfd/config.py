@@ -142,7 +142,7 @@ APF_PARAMS: dict[str, Range | None] = {
     "descent_max_m_s": positive(10.0, "m/s"),
     "tie_break": None,
     # Turning the repulsion by angle t lets the command close on the neighbour by at most
-    # v_max (1 - cos t): 13 % of v_max at 30 deg, 29 % at the 45 deg this allows.
+    # v_max (1 - cos t): 29 % of v_max at the 45 deg this allows (the safe preset's).
     "tie_break_angle_deg": non_negative(45.0, "degrees"),
     "tie_break_front_deg": non_negative(180.0, "degrees"),
     "tie_break_miss_m": non_negative(100.0, "m"),

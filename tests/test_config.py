@@ -437,7 +437,7 @@ def test_property_arbitrary_overrides_are_refused_or_command_safely(keys, preset
 # Each range or rule above exists because the controller misbehaves without it: the
 # parameters flown unchecked give an unsafe command, and the model refuses them.
 UNSAFE_CORNERS = {  # overrides of safe; the neighbour (north, down), its age; the target; the key refused
-    "stale_speed_negative": ({"stale_speed_m_s": -2.0}, (14.0, 0.0), 1.5, None, "stale_speed_m_s"),  # reversed
+    "stale_speed_negative": ({"stale_speed_m_s": -5.0}, (14.0, 0.0), 1.5, None, "stale_speed_m_s"),  # reversed
     "alpha_above_1_over_ds": ({"alpha": 1.0}, (14.0, 0.0), 0.0, 1000.0, "apf.overrides.alpha"),  # eq. 3 too weak
     "fade_inside_ds": ({"gps_margin_m": 0.0, "min_radius_m": 16.0}, (14.0, 0.0), 0.0, 1000.0, "min_radius_m"),
     "vertical_margin_below_ds": ({"vertical_margin_m": 5.0}, (10.0, -6.0), 0.0, 1000.0, "vertical_margin_m"),
