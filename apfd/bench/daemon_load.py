@@ -71,9 +71,10 @@ class _LogTail:
                     self.states.append(json.loads(line)["state"])
 
 
-def _start_fakeap(mav_port: int, log_path: Path) -> tuple[subprocess.Popen, dict]:
+def _start_fakeap(mav_port: int, log_path: Path, profile_to: Path | None = None) -> tuple[subprocess.Popen, dict]:
     home = ",".join(str(x) for x in (*HOME, 0))
-    proc = subprocess.Popen([sys.executable, "-m", "apfd.sim.fakeap", "--out", f"127.0.0.1:{mav_port}",
+    prof = ["-m", "cProfile", "-o", str(profile_to)] if profile_to is not None else []
+    proc = subprocess.Popen([sys.executable, *prof, "-m", "apfd.sim.fakeap", "--out", f"127.0.0.1:{mav_port}",
                              "--sysid", "1", "--home", home, "--ekf-delay-s", "1", "--control", "0"],
                             stdout=subprocess.PIPE, stderr=open(log_path, "wb"), env=_env())
     with selectors.DefaultSelector() as sel:
@@ -137,7 +138,8 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
     }
     cfg_path = out_dir / "apfd.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    ap, ready = _start_fakeap(mav_port, out_dir / "fakeap.log")
+    ap, ready = _start_fakeap(mav_port, out_dir / "fakeap.log",
+                              profile_to.with_name("fakeap.prof") if profile_to is not None else None)
     prof = ["-m", "cProfile", "-o", str(profile_to)] if profile_to is not None else []
     daemon = subprocess.Popen([sys.executable, *prof, "-m", "apfd", "--config", str(cfg_path)],
                               stdout=open(out_dir / "apfd.log", "wb"), stderr=subprocess.STDOUT, env=_env())

@@ -154,6 +154,10 @@ class FakeAutopilot(ProtocolMixin, TelemetryMixin, FaultsMixin, ControlMixin):
                 slot[1] = due + interval_s if now_s - due < interval_s else now_s + interval_s
         return out
 
+    def next_due_s(self) -> float:
+        """When :meth:`tick` next has a message to send (heartbeat or a requested stream)."""
+        return min([self._next_heartbeat] + [slot[1] for slot in self._streams.values()])
+
     def advance_physics(self, now_s: float) -> None:
         dt = self._dt_s
         steps = int((now_s - self._phys_t) / dt)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import select
 import signal
@@ -24,6 +25,7 @@ SITL_BASE_PORT = 14550
 SITL_EKF_DELAY_S = 35.0
 SITL_GPS_FIX_DELAY_S = 4.0
 TRUTH_HZ = 10.0
+IDLE_WAKE_S = 0.1  # the loop wakes at least this often (faults, EKF readiness)
 MAX_PEERS = 8
 PEER_EXPIRY_S = 30.0
 MAX_DATAGRAMS_PER_WAKE = 256  # bound work per wake-up under a flood
@@ -214,6 +216,9 @@ class FakeApProcess:
                 continue
             if addr in self.peers or len(self.peers) < MAX_PEERS:
                 self.peers[addr] = now
+            # Physics up to now first: a setpoint acts from its arrival on, not on the steps
+            # before it (the loop no longer wakes for every physics step).
+            self.ap.advance_physics(now)
             self.send(self.ap.receive(data, now), now)
 
     def _drain_control(self, now: float) -> None:
@@ -242,14 +247,18 @@ class FakeApProcess:
                 self.stop = True
 
     def run(self) -> int:
-        period = 1.0 / self.cfg.rate_hz
+        # Physics is stepped lazily (Autopilot.advance_physics runs the fixed rate_hz steps up
+        # to "now" whenever the state is needed), so the loop wakes only when a message is due
+        # (a stream, the heartbeat, a truth line) or every IDLE_WAKE_S for faults and the EKF's
+        # readiness: about 20 wake-ups a second instead of one per physics step.
         truth_period = 1.0 / TRUTH_HZ
         next_tick = time.monotonic()
         next_truth = next_tick
         socks: list[socket.socket] = [self.sock] + ([self.ctl] if self.ctl else []) + \
             ([self.gcs.sock] if self.gcs else [])
         while not self.stop:
-            timeout = max(0.0, next_tick - time.monotonic())
+            wake = min(next_tick, self.ap.next_due_s(), next_truth if self.truth is not None else math.inf)
+            timeout = max(0.0, wake - time.monotonic())
             try:
                 readable, _, _ = select.select(socks, [], [], timeout)
             except InterruptedError:
@@ -261,11 +270,9 @@ class FakeApProcess:
                 self._drain_control(now)
             if self.gcs is not None and self.gcs.sock in readable:
                 self.gcs.drain()
-            if now >= next_tick:
+            if now >= wake:
                 self.send(self.ap.tick(now), now)
-                next_tick += period
-                if next_tick < now:  # fell behind (suspended): skip, do not burst
-                    next_tick = now + period
+                next_tick = max(next_tick, now) + IDLE_WAKE_S
                 if self.truth is not None and now >= next_truth:
                     self.truth.write(json.dumps(self.ap.truth(now)) + "\n")
                     next_truth += truth_period
