@@ -95,8 +95,12 @@ def test_daemon_refuses_takeoff_while_another_vehicle_beacons_with_its_id(tmp_pa
         seq = 0
         while not stop.is_set():
             seq += 1
-            b = Beacon(1, 999, seq, time.time_ns() // 1000, 39.48, -0.34, 60.0, (0.0, 0.0, 0.0), Status.LANDED, 2.0)
-            d.inject([bc.encode(b, None)])
+            now_us = time.time_ns() // 1000
+            b = Beacon(1, 999, seq, now_us, 39.48, -0.34, 60.0, (0.0, 0.0, 0.0), Status.LANDED, 2.0)
+            # and two vehicles both configured as id 5 (epochs 3 and 9), sending alternately
+            twins = [Beacon(5, epoch, seq, now_us + k * 1000, 39.4817, -0.3462, 60.0, (0.0, 0.0, 0.0),
+                            Status.LANDED, 2.0) for k, epoch in enumerate((3, 9))]
+            d.inject([bc.encode(x, None) for x in (b, *twins)])
             sent.append(seq)
             time.sleep(0.2)
 
@@ -107,11 +111,12 @@ def test_daemon_refuses_takeoff_while_another_vehicle_beacons_with_its_id(tmp_pa
             try:
                 statuses: list[str] = []
                 deadline = time.monotonic() + 25
-                while time.monotonic() < deadline and not any("ID CONFLICT" in s for s in statuses):
+                while time.monotonic() < deadline and not any("ID CONFLICT" in s and "as id 5" in s for s in statuses):
                     m = listener.receive(0.2)
                     if m is not None and "STATUS" in m.fields:
                         statuses.append(m.fields["STATUS"])
                 assert any("ID CONFLICT: another vehicle beacons as id 1" in s for s in statuses), statuses
+                assert any("two vehicles beacon as id 5" in s for s in statuses), statuses
                 time.sleep(6.0)  # long past the fake autopilot's EKF delay: it would have taken off
                 status = d.ap.ctl.status()
                 assert not status["armed"] and status["landed"], status  # never armed: no takeoff
@@ -120,4 +125,4 @@ def test_daemon_refuses_takeoff_while_another_vehicle_beacons_with_its_id(tmp_pa
                 stop.set()
                 t.join(5)
             d.wait_state("avoiding", timeout_s=60)  # the conflict gone, the mission flies
-            assert '"id_conflict"' in d.output() or "id_conflict" in d.output()
+            assert '"event": "id_conflict"' in d.output() and '"event": "stream_conflict"' in d.output()
