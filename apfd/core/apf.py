@@ -472,10 +472,12 @@ def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[flo
     norm = math.sqrt(vr2)
     right_n, right_e = -vr_e / norm, vr_n / norm  # the right of the relative velocity
     # Which side gives the larger miss at the CPA: where it lies now (signed, + = right),
-    # plus what we can add by then, pushing at `push_m_s` (eq. 3's magnitude) and never
-    # faster than v_max (a push along our velocity at full speed adds almost nothing).
+    # plus what we can add by then, pushing at `push_m_s` (eq. 3's magnitude, but at least
+    # v_max / 2: the side is chosen at the gate's faint edge and then held) and never faster
+    # than v_max (a push along our velocity at full speed adds almost nothing).
     miss_m = right_n * cpa_n + right_e * cpa_e
     along = right_n * own.vn_m_s + right_e * own.ve_m_s
+    push_m_s = max(push_m_s, params.v_max / 2.0)  # judged at a firm push, not a faint first one
     gain_right = min(push_m_s, max(0.0, params.v_max - along))
     gain_left = min(push_m_s, max(0.0, params.v_max + along))
     right_m, left_m = miss_m + gain_right * t_cpa, -miss_m + gain_left * t_cpa

@@ -421,8 +421,9 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         right1 = vr0 / norm
         miss = right0 * cpa0 + right1 * cpa1
         along = right0 * ovn[ok_] + right1 * ove[ok_]
-        push = mag[k]
         vm_ = v_max[ok_]
+        push = mag[k]
+        push = np.where(vm_ / 2.0 > push, vm_ / 2.0, push)  # Python's max(push, v_max / 2)
         g_r = _pmax0(vm_ - along)
         g_r = np.where(g_r < push, g_r, push)
         g_l = _pmax0(vm_ + along)
