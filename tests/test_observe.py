@@ -12,8 +12,9 @@ from dataclasses import replace
 
 import pytest
 
+from apfd.core.beacon import Status
 from apfd.core.observe import (GPS_RECOVER_S, MODE_SETTLE_S, ObserverMemory, SafetyRules, TelemetrySnapshot,
-                               found_airborne, gps_ok, observe, position_usable)
+                               beacon_flags, found_airborne, gps_ok, observe, position_usable)
 from apfd.core.supervisor import Event, State, next_state
 
 RULES = SafetyRules(telemetry_timeout_s=1.0, min_gps_fix=3, min_satellites=6, max_gps_error_m=10.0)
@@ -305,3 +306,24 @@ def test_ready_gps_bad_waits_for_gps_again():
     sim = Sim(State.READY)
     sim.tick(replace(ON_GROUND, satellites=3))
     assert sim.state is State.WAITING_GPS
+
+
+# --- what our beacon says about us ----------------------------------------------------------
+
+def test_beacon_flags_while_avoiding_and_manoeuvring():
+    f = beacon_flags(FLYING, State.AVOIDING, RULES, steering=True, manoeuvring=True)
+    assert f == Status.ARMED | Status.IN_AIR | Status.GPS_OK | Status.AVOIDING
+
+
+@pytest.mark.parametrize("state", [s for s in State if s is not State.AVOIDING])
+def test_beacon_says_not_avoiding_whenever_our_controller_is_not_steering(state):
+    assert beacon_flags(FLYING, state, RULES, steering=True, manoeuvring=True) & Status.PILOT
+    assert not beacon_flags(FLYING, state, RULES, steering=True, manoeuvring=True) & Status.AVOIDING
+
+
+def test_beacon_flags_passive_shadow_or_avoidance_off_and_holds():
+    assert beacon_flags(FLYING, State.AVOIDING, RULES, steering=False, manoeuvring=True) & Status.PILOT
+    for state in (State.HOLDING, State.GPS_HOLD, State.FAILSAFE):
+        assert beacon_flags(FLYING, state, RULES, steering=True, manoeuvring=False) & Status.HOLDING
+    ground = beacon_flags(replace(ON_GROUND, gps_fix=2), State.READY, RULES, steering=True, manoeuvring=False)
+    assert ground == Status.LANDED | Status.PILOT

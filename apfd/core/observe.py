@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from apfd.core.beacon import Status
 from apfd.core.supervisor import COMMANDING, Event, State
 
 # Modes the vehicle should show in each state; any other mode is the pilot's: we yield.
@@ -190,3 +191,23 @@ def found_airborne(tel: TelemetrySnapshot, state: State, memory: ObserverMemory)
     """True when this tick's start decision is the first and finds the vehicle in the air
     (a restart in flight: the daemon then picks up the saved mission progress)."""
     return state is State.READY and memory.first_decision and tel.armed and tel.in_air
+
+
+def beacon_flags(tel: TelemetrySnapshot, state: State, rules: SafetyRules, *, steering: bool,
+                 manoeuvring: bool) -> Status:
+    """What our beacon says about us. ``steering``: our controller may command at all (not
+    passive, not shadow, avoidance on); ``manoeuvring``: the last command was avoiding someone."""
+    flags = Status.ARMED if tel.armed else Status(0)
+    flags |= Status.IN_AIR if tel.in_air else Status.LANDED
+    if gps_ok(tel, rules):
+        flags |= Status.GPS_OK
+    if state is State.AVOIDING and manoeuvring:
+        flags |= Status.AVOIDING
+    if state in (State.HOLDING, State.GPS_HOLD, State.FAILSAFE):
+        flags |= Status.HOLDING
+    # PILOT means "not avoiding": others must not count on us giving way. True whenever our
+    # controller is not steering: yielded, passive, shadow, avoidance off, and also holding,
+    # failsafe, link lost, taking off or landing.
+    if state is not State.AVOIDING or not steering:
+        flags |= Status.PILOT
+    return flags

@@ -45,8 +45,8 @@ from apfd.core.geo import GeoOrigin
 from apfd.core.mission import Mission, Progress
 from apfd.core.neighborhood import SilentNeighbors, assemble
 from apfd.core.neighbors import NeighborTable
-from apfd.core.observe import (ObserverMemory, SafetyRules, TelemetrySnapshot, found_airborne, gps_ok, observe,
-                               position_usable)
+from apfd.core.observe import (ObserverMemory, SafetyRules, TelemetrySnapshot, beacon_flags, found_airborne,
+                               observe, position_usable)
 from apfd.core.state import NeighborState, OwnState, VelocityCommand
 from apfd.core.supervisor import ACTIONS, COMMANDING, SWITCHES, Event, State, next_state
 from apfd.core.liveness import WatchdogGate
@@ -395,9 +395,6 @@ class Daemon:
     def _position_usable(self, now_s: float) -> bool:
         return position_usable(self._snapshot(now_s), self.rules)
 
-    def _gps_ok(self, now_s: float) -> bool:
-        return gps_ok(self._snapshot(now_s), self.rules)
-
     def _set_origin(self) -> None:
         lat, lon, alt = self.vehicle.telemetry.home
         self.origin = GeoOrigin(lat, lon, alt)
@@ -452,26 +449,9 @@ class Daemon:
         self.receiver.handle(data, time.monotonic(), clock_us)
 
     def _status_flags(self, now_s: float) -> Status:
-        tel = self.vehicle.telemetry
-        flags = Status(0)
-        if tel.armed:
-            flags |= Status.ARMED
-        if tel.in_air:
-            flags |= Status.IN_AIR
-        else:
-            flags |= Status.LANDED
-        if self._gps_ok(now_s):
-            flags |= Status.GPS_OK
-        if self.state is State.AVOIDING and self.last_diag_avoiding:
-            flags |= Status.AVOIDING
-        if self.state in (State.HOLDING, State.GPS_HOLD, State.FAILSAFE):
-            flags |= Status.HOLDING
-        # PILOT means "not avoiding": others must not count on us giving way. True whenever
-        # our controller is not steering: yielded, passive, shadow, avoidance off, and also
-        # holding, failsafe, link lost, taking off or landing.
-        if self.state is not State.AVOIDING or self.passive or self.shadow or not self.cfg.apf.avoid:
-            flags |= Status.PILOT
-        return flags
+        steering = not (self.passive or self.shadow) and self.cfg.apf.avoid
+        return beacon_flags(self._snapshot(now_s), self.state, self.rules, steering=steering,
+                            manoeuvring=self.last_diag_avoiding)
 
     async def _beacon_send(self) -> None:
         period = 1.0 / self.cfg.beacon.rate_hz
