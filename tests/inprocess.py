@@ -148,7 +148,12 @@ class Running:
         await wait_until(lambda: self.daemon.state.value == state, timeout_s, f"state {state}")
 
     async def exit_code(self, timeout_s: float = 20.0) -> int:
-        return await asyncio.wait_for(asyncio.shield(self.task), timeout_s)
+        try:
+            return await asyncio.wait_for(asyncio.shield(self.task), timeout_s)
+        except TimeoutError:
+            for task in asyncio.all_tasks():  # where the daemon is stuck, for the report
+                task.print_stack()
+            raise
 
     def records(self) -> list[dict]:
         path = self.daemon.flight_log.path
