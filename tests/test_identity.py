@@ -86,6 +86,7 @@ def test_a_forged_epoch_jump_locks_the_sender_out_for_at_most_the_neighbour_time
 @pytest.mark.slow
 def test_daemon_refuses_takeoff_while_another_vehicle_beacons_with_its_id(tmp_path):
     from daemon_harness import running_daemon
+    from gcs_listener import Gcs
     from notify_listener import NotifyListener
 
     stop = threading.Event()
@@ -105,7 +106,8 @@ def test_daemon_refuses_takeoff_while_another_vehicle_beacons_with_its_id(tmp_pa
             time.sleep(0.2)
 
     with NotifyListener(str(tmp_path / "notify.sock")) as listener:
-        with running_daemon(tmp_path, env=listener.env()) as d:
+        with running_daemon(tmp_path, env=listener.env(), ap_args=["--gcs-port", "0"]) as d:
+            gcs = Gcs(d.ap.ready["gcs_port"])
             t = threading.Thread(target=impostor, args=(d,), daemon=True)
             t.start()
             try:
@@ -121,8 +123,12 @@ def test_daemon_refuses_takeoff_while_another_vehicle_beacons_with_its_id(tmp_pa
                 status = d.ap.ctl.status()
                 assert not status["armed"] and status["landed"], status  # never armed: no takeoff
                 assert "avoiding" not in d.states()
+                # and the pilot's ground station is told, once per conflicting id
+                gcs.wait_text("apfd: beacon id 1 used by two senders", 10)
+                gcs.wait_text("apfd: beacon id 5 used by two senders", 10)
             finally:
                 stop.set()
                 t.join(5)
+                gcs.close()
             d.wait_state("avoiding", timeout_s=60)  # the conflict gone, the mission flies
             assert '"event": "id_conflict"' in d.output() and '"event": "stream_conflict"' in d.output()
