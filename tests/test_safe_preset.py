@@ -315,3 +315,26 @@ def test_regression_destinations_closer_than_ds_both_land_one_after_the_other():
     assert first.id == 0  # the lower id goes first
     hole = _fly_suite("close_goals", "apf.yield_radius_m=0")
     assert hole.deadlock  # without feature 8 they circle for ever
+
+
+@pytest.mark.parametrize("geometry", ["crossing_90", "head_on"])
+def test_a_non_avoider_twice_as_fast_on_a_collision_course_is_still_avoided(geometry):
+    """Issue 15's boundary: own 5 m/s, a non-avoider at 10 m/s (the model's top speed) meeting it
+    25 s after the start, faults off. Measured: 25 m crossing, 21 m head-on; the boundary lies near
+    3x (own 3.3 m/s: 15.5 m crossing, 14.5 m head-on)."""
+    from apfd.sim import scenario
+    from apfd.sim.cli import evaluate_pair, run_pair
+
+    start, goal = ((0.0, 250.0), (0.0, -300.0)) if geometry == "crossing_90" else ((250.0, 0.0), (-300.0, 0.0))
+
+    def fly(apf):
+        sc = scenario.from_dict({"name": geometry, "apf": apf, "vehicles": [
+            {"id": 0, "start": {"north": -125.0, "east": 0.0}, "waypoints": [{"north": 200.0, "east": 0.0}],
+             "v_max": 5},
+            {"id": 1, "start": {"north": start[0], "east": start[1]},
+             "waypoints": [{"north": goal[0], "east": goal[1]}], "v_max": 10, "avoid": False}]})
+        return evaluate_pair(sc, *run_pair(sc, 0))
+
+    rep = fly({"preset": "safe"})
+    assert not rep.loss_of_separation and not rep.deadlock, rep.min_separation_m
+    assert fly({"preset": "safe", "evade_noncoop": False}).min_separation_m < rep.min_separation_m
