@@ -21,10 +21,10 @@ from apfd.core.state import NeighborState, OwnState, VelocityCommand
 REPULSION_CEILING_M_S = 1.0e6
 # Below this distance two positions count as coinciding: eq. 3 has no direction there.
 COINCIDENT_M = 1.0e-6
-# A vehicle moving away from our target faster than this is leaving it, not occupying it.
+# Feature 8: a vehicle moving away from our target faster than this is leaving it, not
+# occupying it. A waiting vehicle keeps this much beyond yield_radius_m from the one that
+# goes first, and gets there proportionally with this gain.
 LEAVING_M_S = 2.5
-# Feature 8: a waiting vehicle waits this much beyond yield_radius_m from the one that goes
-# first, and flies to that point proportionally with this gain.
 RETREAT_M = 5.0
 WAIT_GAIN_1_S = 0.5
 
@@ -455,12 +455,14 @@ def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[flo
     behind on our line that is *along our course*: we cannot outrun it, and it closes
     until it hits us (the fast engine measured 0.00 m, real SITL 0.27 m). From the side it
     pushes us along its track. What increases the miss distance is moving across the
-    relative track: the repulsion is turned perpendicular to the relative velocity, toward
-    the side where the closest point of approach already lies (the CPA vector, whose
-    direction this is); a predicted miss under ``tie_break_miss_m`` is a tie, broken to the
-    right of our course. Any bearing: ahead, beside or behind. A vehicle moving away from
-    us gets plain repulsion. The side, once chosen, is held for ``tie_break_hold_s``.
-    Cooperative apfd vehicles keep the right-hand rule (feature 1): they avoid too.
+    relative track: the repulsion is turned perpendicular to the relative velocity, to the
+    side with the larger miss at the closest point of approach (CPA) that we can reach: the
+    miss there now plus what a push adds by then within ``v_max`` (so a crossing vehicle
+    that is faster is passed behind); a difference under ``tie_break_miss_m`` is a tie,
+    broken to the right of our course. Any bearing: ahead, beside or behind. A vehicle
+    moving away from us gets plain repulsion. The side, once chosen, is held for
+    ``tie_break_hold_s``. Cooperative apfd vehicles keep the right-hand rule (feature 1):
+    they avoid too.
     """
     vr_n, vr_e = own.vn_m_s - n.vn_m_s, own.ve_m_s - n.ve_m_s  # our velocity relative to it
     vr2 = vr_n * vr_n + vr_e * vr_e
