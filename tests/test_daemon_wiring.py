@@ -194,3 +194,26 @@ def test_the_daemon_has_every_switch_the_table_names(tmp_path, key):
 
     d = daemon_module.Daemon(make_config(tmp_path))
     assert set(d.switches) == supervisor.SWITCHES and key in d.switches
+
+
+async def test_the_gcs_task_ends_when_cancelled_as_a_send_completes():
+    """Python 3.11's asyncio.wait_for loses a cancellation that arrives while the awaited call
+    completes; the GCS sender task then never ended and the daemon hung at shutdown (seen here
+    about once in twelve runs). Provoked deterministically: the send itself cancels the task."""
+    from types import SimpleNamespace
+
+    from apfd.config import GcsConfig
+    from apfd.core import statustext
+    from apfd.shell.gcs import GcsReporter
+
+    class CancellingVehicle:
+        telemetry = SimpleNamespace(connected=True)
+
+        async def send_status_text(self, severity: int, text: str) -> None:
+            task.cancel()  # the daemon's shutdown, at the moment the send finishes
+
+    reporter = GcsReporter(CancellingVehicle(), GcsConfig())
+    reporter.say(statustext.stopped(0))
+    task = asyncio.get_running_loop().create_task(reporter.run())
+    with pytest.raises(asyncio.CancelledError):
+        await asyncio.wait_for(task, 3.0)

@@ -77,7 +77,11 @@ class GcsReporter:
     # --- the sender task ---------------------------------------------------------------------
     async def _send(self, what: str, method: str, *args: Any) -> bool:
         try:
-            await asyncio.wait_for(getattr(self.vehicle, method)(*args), SEND_TIMEOUT_S)
+            # asyncio.timeout, not wait_for: on Python 3.11 wait_for loses a cancellation that
+            # arrives as the send completes, and this task then never ends (the daemon hangs
+            # at shutdown, seen in tests/test_daemon_wiring.py).
+            async with asyncio.timeout(SEND_TIMEOUT_S):
+                await getattr(self.vehicle, method)(*args)
             self.counters[f"{what}_sent"] += 1
             return True
         except asyncio.CancelledError:

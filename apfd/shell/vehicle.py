@@ -217,7 +217,8 @@ class MavsdkVehicle:
         with contextlib.suppress(Exception):
             await self._transponder.set_rate_transponder(2.0)
         with contextlib.suppress(Exception):
-            home = await asyncio.wait_for(t.home(), 3.0)  # subscribe_home only fires on change
+            async with asyncio.timeout(3.0):  # not wait_for: it can lose a cancellation on 3.11
+                home = await t.home()  # subscribe_home only fires on change
             self.telemetry.home = (home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
 
     # --- commands -----------------------------------------------------------------
