@@ -192,7 +192,7 @@ def test_suite_and_paper_tracks_match_the_fast_engine():
     batch (independent groups) and each on the fast engine."""
     named = _scenarios()
     seeds = [3] * len(named)
-    results = batch.run_many([s for _, s in named], seeds)
+    results = batch.run_many([s for _, s in named], seeds, hand_off=False)  # every run on the batch engine
     worst = 0.0
     for (name, s), seed, got in zip(named, seeds, results):
         worst = max(worst, assert_tracks_close(name, fast.run(s, seed), got))
@@ -218,3 +218,13 @@ def test_run_many_takes_a_time_limit_per_run():
     short, full = batch.run_many([s, s], [0, 0], max_time_s=[30.0, None])
     assert short.sim_time_s == 30.0 and short.info["timed_out"] and not full.info["timed_out"]
     assert_tracks_close("head_on, 30 s", fast.run(s, 0, max_time_s=30.0), short)
+
+
+def test_stragglers_are_handed_to_the_fast_engine():
+    head_on = scenario.load(REPO / "configs/scenarios/suite/head_on.yaml")
+    long = scenario.load(REPO / "configs/scenarios/suite/overtake.yaml")  # 151 s: the straggler
+    runs = [head_on] * 6 + [long]
+    got = batch.run_many(runs, list(range(7)))
+    assert [r.info.get("flown_by") for r in got] == [None] * 6 + ["fast"]
+    for seed, (s, r) in enumerate(zip(runs, got)):
+        assert_tracks_close(f"run {seed}", fast.run(s, seed), r)

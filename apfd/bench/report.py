@@ -374,7 +374,7 @@ def markdown(result: dict) -> str:
     ]
     t = result.get("targets", [])
     if t:
-        lines += ["", "## Targets (issue 8)", ""]
+        lines += ["", "## Targets (issues 8 and 13)", ""]
         lines += _md_table(["target", "wanted", "measured", "verdict"],
                            [[x["target"], x["wanted"], x["measured"] or "-",
                              {True: "met", False: "**missed**", None: "-"}[x["met"]]] for x in t])
@@ -555,7 +555,7 @@ def bounds(parts: dict[str, Any]) -> list[str]:
             if ms:
                 phys = 50 * n * ms * 1e-6
                 msg += (f"; the 50 Hz vehicle model {50 * n} x {ms:.1f} us = {phys:.3f} s (ceiling {1 / phys:.0f}x). "
-                        f"One CPython core cannot reach 10x here (speed-ups are proposed in issue 8's report)")
+                        f"One CPython core cannot reach 10x with the scalar engine: see 5b, the batch engine")
             out.append(msg + ".")
     s = parts.get("stack")
     if s and s["trials"]:

@@ -666,12 +666,18 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
 
 def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: Callable[[str], None] | None = None,
              max_time_s: float | Sequence[float | None] | None = None, cutoff: bool = True,
-             vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS) -> list[RunResult]:
+             vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS,
+             hand_off: bool = True) -> list[RunResult]:
     """Fly independent runs at once (one group each); each result is what
     :func:`apfd.sim.fast.run` gives for that scenario and seed (``max_time_s``: one for all,
     or one per run). ``wall_time_s`` of each is the whole batch's wall time divided by the
-    number of runs. The Monte Carlo's drop-in for ``[fast.run(s, seed) for ...]``: in
-    batches of a thousand two-vehicle encounters it needs about a tenth of the CPU."""
+    number of runs. The Monte Carlo's drop-in for ``[fast.run(s, seed) for ...]``.
+
+    ``hand_off``: a batch costs a fixed number of numpy calls per step however few runs are
+    in it, so runs of a size with fewer than ``MIN_BATCH_RUNS`` runs, and the last few
+    stragglers of a batch (deadlocks flying to their time limit), are flown from the start on
+    the fast engine instead, which gives the same tracks bit for bit; their results say
+    ``info["flown_by"] = "fast"``."""
     if len(scenarios) != len(seeds):
         raise ValueError("one seed per scenario")
     if isinstance(max_time_s, (list, tuple)):
@@ -680,11 +686,34 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
         max_time_s = list(max_time_s)
     if not scenarios:
         return []
+    limits = max_time_s if isinstance(max_time_s, list) else [max_time_s] * len(scenarios)
+    # Runs of one size together: a group is as wide as the largest run in the batch.
+    by_size: dict[int, list[int]] = defaultdict(list)
+    for i, s in enumerate(scenarios):
+        by_size[len(s.vehicles)].append(i)
+    out: list[RunResult | None] = [None] * len(scenarios)
     with np.errstate(all="ignore"):  # masked-out lanes divide by zero; np.where drops them
-        return _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params)
+        for idx in by_size.values():
+            if hand_off and len(idx) < MIN_BATCH_RUNS:  # too few to pay for a batch's fixed cost
+                for i in idx:
+                    res = fast.run(scenarios[i], seeds[i], max_time_s=limits[i], cutoff=cutoff,
+                                   vehicle_params=vehicle_params)
+                    res.info["flown_by"] = "fast"
+                    out[i] = res
+                continue
+            part = _run_many([scenarios[i] for i in idx], [seeds[i] for i in idx], progress,
+                             [limits[i] for i in idx], cutoff, vehicle_params, hand_off)
+            for i, r in zip(idx, part):
+                out[i] = r
+    return out
 
 
-def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) -> list[RunResult]:
+MIN_BATCH_RUNS = 16  # fewer runs of one size than this: the fast engine flies them (same tracks)
+HAND_OFF_RUNS = 4  # at most this many runs left (and under 2 % of the batch): the fast engine finishes them
+HAND_OFF_AFTER_S = 30.0  # ... once the batch has flown this long (short batches end by themselves)
+
+
+def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, hand_off=False) -> list[RunResult]:
     wall0 = time.perf_counter()
     F = _Fleet(scenarios, seeds, cutoff, vehicle_params, max_time_s)
     vp = vehicle_params
@@ -697,6 +726,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
                                                      "ticks", "neighbors_passed", "neighbors_cut")}
     cnt_v = {k: np.zeros(V, dtype=np.int64) for k in ("beacons_sent", "deliveries", "ticks", "neighbors_passed",
                                                        "neighbors_cut")}  # per vehicle, summed per run at the end
+    handed = np.zeros(G, dtype=bool)  # runs the fast engine finishes (see run_many's hand_off)
     flying = F.present & ~F.hover
     remaining = np.bincount(F.group[flying], minlength=G)
     running = np.ones(G, dtype=bool)  # the group's loop still runs
@@ -927,25 +957,45 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
         F.target_down_m[done] = F.down_m[done]
         F.landing[done] = True
 
-    def physics(sel: np.ndarray) -> np.ndarray:
-        """model.step for the vehicles where ``sel`` (a mask; airborne, GUIDED or LAND); returns
-        those that touched down in LAND (disarmed). Computed over every vehicle and written
-        where ``sel``: cheaper than gathering and scattering a subset."""
-        down = F.down_m
-        vn0, ve0, vd0 = F.vn_m_s, F.ve_m_s, F.vd_m_s
-        sp_age = F.sp_age_s + DT
-        land = F.mode == int(Mode.LAND)
-        gv = (F.mode == int(Mode.GUIDED)) & F.guided_velocity
+    def physics(moving: np.ndarray) -> np.ndarray:
+        """model.step for the vehicles where ``moving`` (a mask; airborne, GUIDED or LAND);
+        returns those that touched down in LAND (disarmed). While most vehicles move, computed
+        over every vehicle and written where they move (cheaper than gathering a subset);
+        once most have landed or their runs ended, over the gathered movers only."""
+        n_moving = int(np.count_nonzero(moving))
+        if n_moving * 2 >= len(moving):
+            idx = None
+            sel = moving
+
+            def get(a):
+                return a
+
+            def put(a, v):
+                np.copyto(a, v, where=moving)
+        else:
+            idx = np.flatnonzero(moving)
+            sel = np.ones(n_moving, dtype=bool)
+
+            def get(a):
+                return a[idx]
+
+            def put(a, v):
+                a[idx] = v
+        down = get(F.down_m)
+        vn0, ve0, vd0 = get(F.vn_m_s), get(F.ve_m_s), get(F.vd_m_s)
+        sp_age = get(F.sp_age_s) + DT
+        mode = get(F.mode)
+        land = mode == int(Mode.LAND)
+        gv = (mode == int(Mode.GUIDED)) & get(F.guided_velocity)
         fly = gv & (sp_age <= vp.GUID_TIMEOUT)
         dropped = gv & ~fly
         # the setpoint clipped to WPNAV_SPEED (computed when it was set: the same every step)
-        tn = np.where(fly, F.spc_n, 0.0)
-        te = np.where(fly, F.spc_e, 0.0)
-        target_down = np.where(fly | dropped | land, down, F.target_down_m)
-        vd_t = np.where(land, np.where(-down > vp.LAND_ALT_LOW_M, land_high, vp.LAND_SPEED_M_S), F.sp_vd_m_s)
+        tn = np.where(fly, get(F.spc_n), 0.0)
+        te = np.where(fly, get(F.spc_e), 0.0)
+        target_down = np.where(fly | dropped | land, down, get(F.target_down_m))
+        vd_t = np.where(land, np.where(-down > vp.LAND_ALT_LOW_M, land_high, vp.LAND_SPEED_M_S), get(F.sp_vd_m_s))
         speed_dn = np.where(land, np.maximum(vp.WPNAV_SPEED_DN_M_S, vd_t), vp.WPNAV_SPEED_DN_M_S)
         accel_h = vp.WPNAV_ACCEL_M_S2
-        vmax = vp.WPNAV_SPEED_M_S
         an = (tn - vn0) * gain
         ae = (te - ve0) * gain
         over, a = _hypot_above(an, ae, accel_h)
@@ -960,23 +1010,24 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
         az = (vd_t - vd0) * z_gain / DT
         az = np.where(az > vp.WPNAV_ACCEL_Z_M_S2, vp.WPNAV_ACCEL_Z_M_S2, np.where(az < -vp.WPNAV_ACCEL_Z_M_S2, -vp.WPNAV_ACCEL_Z_M_S2, az))
         vd = vd0 + az * DT
-        north = F.north_m + 0.5 * (vn0 + vn) * DT
-        east = F.east_m + 0.5 * (ve0 + ve) * DT
+        north = get(F.north_m) + 0.5 * (vn0 + vn) * DT
+        east = get(F.east_m) + 0.5 * (ve0 + ve) * DT
         down = down + 0.5 * (vd0 + vd) * DT
         touch = sel & (down >= 0.0) & (vd >= 0.0)
-        if touch.any() and not (touch <= land).all():
-            raise RuntimeError("a vehicle touched down outside LAND: not a fast-engine run")
+        if touch.any():
+            if not (touch <= land).all():
+                raise RuntimeError("a vehicle touched down outside LAND: not a fast-engine run")
+            for v in (down, vn, ve, vd, target_down):
+                v[touch] = 0.0
         for dst, src in ((F.north_m, north), (F.east_m, east), (F.down_m, down), (F.vn_m_s, vn), (F.ve_m_s, ve),
                          (F.vd_m_s, vd), (F.sp_age_s, sp_age), (F.target_down_m, target_down)):
-            np.copyto(dst, src, where=sel)
+            put(dst, src)
+        put(F.guided_velocity, get(F.guided_velocity) & ~(dropped & sel) & ~touch)
         if touch.any():
-            for dst in (F.down_m, F.vn_m_s, F.ve_m_s, F.vd_m_s, F.target_down_m):
-                dst[touch] = 0.0
-            F.landed |= touch
-            F.armed &= ~(touch & land)
-            F.guided_velocity &= ~touch
-        F.guided_velocity &= ~(dropped & sel)
-        return np.flatnonzero(touch & land)
+            put(F.landed, get(F.landed) | touch)
+            put(F.armed, get(F.armed) & ~(touch & land))
+        hit = np.flatnonzero(touch & land)
+        return hit if idx is None else idx[hit]
 
     def record(t: float, sel: np.ndarray, into: list) -> None:
         into.append((t, sel, (F.north_m[sel], F.east_m[sel], F.down_m[sel], F.vn_m_s[sel], F.ve_m_s[sel],
@@ -994,6 +1045,10 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
         if k >= 0 and k % fast.TRACK_STEPS == 0:
             record(t, np.flatnonzero(live), samples)
         stop = running & ((remaining == 0) | (t >= F.limit_s))
+        if (hand_off and G > HAND_OFF_RUNS and k % fast.PHYSICS_HZ == 0 and t >= HAND_OFF_AFTER_S
+                and 0 < int(running.sum()) <= max(HAND_OFF_RUNS, G // 50)):
+            handed |= running & ~stop
+            stop |= running
         if stop.any():
             end_t[stop] = t
             running &= ~stop
@@ -1027,8 +1082,14 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params) ->
                          f"{int(running.sum())}/{G} runs, {t_next / (now - wall0):.1f}x real time")
     for key, per_vehicle in cnt_v.items():
         cnt[key] = np.bincount(F.group, weights=per_vehicle, minlength=G).astype(np.int64)
-    return _results(F, scenarios, seeds, samples, landed_samples, end_t, cnt, counters,
-                    (time.perf_counter() - wall0) / G)
+    out = _results(F, scenarios, seeds, samples, landed_samples, end_t, cnt, counters,
+                   (time.perf_counter() - wall0) / G)
+    for g in np.flatnonzero(handed):
+        res = fast.run(scenarios[g], seeds[g], max_time_s=float(F.limit_s[g]), cutoff=cutoff,
+                       vehicle_params=vehicle_params)
+        res.info["flown_by"] = "fast"
+        out[g] = res
+    return out
 
 
 def _results(F: _Fleet, scenarios, seeds, samples, landed_samples, end_t, cnt, counters, wall_each) -> list[RunResult]:
