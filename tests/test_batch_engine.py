@@ -204,7 +204,9 @@ def test_full_neighbour_tables_match(monkeypatch):
     monkeypatch.setattr(fast, "MAX_NEIGHBORS", 3)
     s = scenario.load(REPO / "configs/scenarios/suite/circle.yaml",
                       ("faults.beacon_loss=0.5", "faults.beacon_delay_s=0.2", "faults.beacon_reorder=0.3"))
-    assert_tracks_close("circle, 3-sender tables", fast.run(s, 1), batch.run(s, 1))
+    got = batch.run(s, 1)
+    assert "flown_by" not in got.info and got.counters.get("table_table_full", 0) > 0  # the slow path ran
+    assert_tracks_close("circle, 3-sender tables", fast.run(s, 1), got)
 
 
 def test_refuses_parameters_it_does_not_implement(monkeypatch):
@@ -215,7 +217,7 @@ def test_refuses_parameters_it_does_not_implement(monkeypatch):
 
 def test_run_many_takes_a_time_limit_per_run():
     s = scenario.load(REPO / "configs/scenarios/suite/head_on.yaml")
-    short, full = batch.run_many([s, s], [0, 0], max_time_s=[30.0, None])
+    short, full = batch.run_many([s, s], [0, 0], max_time_s=[30.0, None], hand_off=False)
     assert short.sim_time_s == 30.0 and short.info["timed_out"] and not full.info["timed_out"]
     assert_tracks_close("head_on, 30 s", fast.run(s, 0, max_time_s=30.0), short)
 
@@ -223,8 +225,10 @@ def test_run_many_takes_a_time_limit_per_run():
 def test_stragglers_are_handed_to_the_fast_engine():
     head_on = scenario.load(REPO / "configs/scenarios/suite/head_on.yaml")
     long = scenario.load(REPO / "configs/scenarios/suite/overtake.yaml")  # 151 s: the straggler
-    runs = [head_on] * 6 + [long]
-    got = batch.run_many(runs, list(range(7)))
-    assert [r.info.get("flown_by") for r in got] == [None] * 6 + ["fast"]
+    runs = [head_on] * batch.MIN_BATCH_RUNS + [long]
+    got = batch.run_many(runs, list(range(len(runs))))
+    assert [r.info.get("flown_by") for r in got] == [None] * batch.MIN_BATCH_RUNS + ["fast"]
+    alone = batch.run_many([head_on], [0])  # a size with too few runs for a batch
+    assert alone[0].info.get("flown_by") == "fast"
     for seed, (s, r) in enumerate(zip(runs, got)):
         assert_tracks_close(f"run {seed}", fast.run(s, seed), r)

@@ -661,7 +661,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
         vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS) -> RunResult:
     """Fly ``scenario`` as :func:`apfd.sim.fast.run` does, vectorised (same arguments)."""
     return run_many([scenario], [seed], progress=progress, max_time_s=max_time_s, cutoff=cutoff,
-                    vehicle_params=vehicle_params)[0]
+                    vehicle_params=vehicle_params, hand_off=False)[0]
 
 
 def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: Callable[[str], None] | None = None,
@@ -680,6 +680,7 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
     ``info["flown_by"] = "fast"``."""
     if len(scenarios) != len(seeds):
         raise ValueError("one seed per scenario")
+    check_params()
     if isinstance(max_time_s, (list, tuple)):
         if len(max_time_s) != len(scenarios):
             raise ValueError("one max_time_s per scenario")
