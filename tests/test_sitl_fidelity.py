@@ -272,3 +272,11 @@ def test_a_flight_is_read_back_from_its_files(tmp_path: Path) -> None:
     from apfd.sim import metrics
     rep = metrics.evaluate(flight.result, None, 15.0)
     assert rep.min_separation_m == pytest.approx(20.0) and not rep.loss_of_separation
+
+
+def test_a_starved_sitl_clock_is_measured() -> None:
+    kept = [{"t_s": 100.0 + k, "boot_s": 5.0 + k} for k in range(30)]
+    starved = [{"t_s": 100.0 + k, "boot_s": 5.0 + 0.9 * k} for k in range(30)]
+    assert sf.sim_clock_ratio(kept) == pytest.approx(1.0)
+    assert sf.sim_clock_ratio(starved) == pytest.approx(0.9)
+    assert sf.sim_clock_ratio(kept[:5]) is None and sf.sim_clock_ratio([{"t_s": 1.0}] * 40) is None
