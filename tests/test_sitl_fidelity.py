@@ -172,7 +172,8 @@ def test_scenario_for_off_is_the_reference_under_the_same_name() -> None:
     scen = scenario_mod.load(HEAD_ON)
     off = sf.scenario_for(scen, "off")
     assert off.name == scen.name and not any(v.avoid for v in off.vehicles)
-    assert sf.scenario_for(scen, "paper").preset == "paper"
+    assert off.preset == "paper"  # as apfd-mc flies off: the attraction alone
+    assert sf.scenario_for(scen, "safe").preset == "safe"
 
 
 def test_faults_sitl_cannot_fly_are_dropped_on_both_sides_and_noted() -> None:
