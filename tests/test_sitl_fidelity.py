@@ -108,6 +108,7 @@ def test_document_and_markdown_carry_version_date_and_every_row() -> None:
     assert "ArduCopter V4.6.0-dev (fbb78585)" in md and "2026-12-15" in md and "GENERATED" in md
     head_on = next(line for line in md.splitlines() if line.startswith("| head_on | 2 | safe"))
     assert "45.50" in head_on and "46.20" in head_on and "-0.70" in head_on and "| yes |" in head_on
+    assert "| 45.90–46.50 (10) |" in head_on
     overtake = next(line for line in md.splitlines() if line.startswith("| overtake | 2 | safe"))
     assert "0.00 LoS" in overtake and "**no** (verdict, distance, excess)" in overtake
     assert "gps_error_m 5 not flown" in md
