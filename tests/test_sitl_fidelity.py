@@ -91,8 +91,9 @@ def test_side_summary_takes_the_worst_excess_of_avoiding_vehicles() -> None:
 # --- the table ---------------------------------------------------------------------------
 
 def _rows():
+    fast = {**side(46.2, 2.9), "min_separation_spread_m": [45.9, 46.5], "spread_seeds": 10}
     return [sf.encounter_row("head_on", "configs/scenarios/sitl/head_on.yaml", 2, "safe", 0, 15.0, side(45.5, 3.4),
-                             side(46.2, 2.9), [], "2026-12-15T14:00:00Z", "abc"),
+                             fast, [], "2026-12-15T14:00:00Z", "abc"),
             sf.encounter_row("overtake", "x.yaml", 2, "safe", 0, 15.0, side(30.0, 3.0),
                              side(0.0, 8.0), ["gps_error_m 5 not flown"], "2026-12-15T14:05:00Z", "abc")]
 
