@@ -129,7 +129,7 @@ def test_rotation_replays_freshness_and_counters_through_a_running_daemon(tmp_pa
             bc.encode(beacon(53, 1, 1), Key(2, secrets.token_bytes(32))),  # forged: wrong secret
             bc.encode(beacon(54, 1, 1), None),  # unauthenticated
             p1,  # replayed at once
-            bc.encode(beacon(51, 2, 99), cur_key),  # from before its restart
+            bc.encode(beacon(51, 2, 99, age_s=5.0), cur_key),  # from before its restart (sent 5 s ago)
             bc.encode(beacon(55, 1, 1, age_s=60.0), cur_key),  # recorded a minute ago
             bc.encode(beacon(50, 8, 1), prev_key),  # 50 restarted: new epoch, seq from 1
         ])

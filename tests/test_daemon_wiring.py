@@ -126,6 +126,12 @@ async def test_autopilot_reboot_on_the_ground_mid_mission_is_a_failure(tmp_path)
     assert code == EXIT_FAILED
     stop = [r for r in run.records() if r.get("kind") == "stop"][-1]
     assert stop["exit_code"] == EXIT_FAILED
+    # systemd restarts it (Restart=on-failure): the restarted daemon finds the interrupted
+    # mission on record and does not take off by itself after that unexplained landing.
+    async with daemon_running(tmp_path) as again:
+        await again.wait_state("ready")
+        await asyncio.sleep(1.5)  # several start decisions' worth of ticks
+        assert "arm" not in again.vehicle.calls and again.daemon.state is State.READY
 
 
 @pytest.mark.slow

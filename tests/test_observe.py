@@ -272,7 +272,8 @@ def test_ready_on_the_ground_takes_off_from_the_first_decision_only():
 
 def test_ready_never_takes_off_over_a_pilots_arming_nor_without_takeoff_nor_in_shadow():
     for tel, rules in ((replace(ON_GROUND, armed=True), RULES), (ON_GROUND, replace(RULES, takeoff=False)),
-                       (ON_GROUND, replace(RULES, shadow=True))):
+                       (ON_GROUND, replace(RULES, shadow=True)),
+                       (ON_GROUND, replace(RULES, mission_interrupted=True))):
         sim = Sim(State.READY, rules=rules)
         sim.run(tel, 1.0)
         assert Event.START not in sim.events

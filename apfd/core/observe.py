@@ -71,6 +71,10 @@ class SafetyRules:
     shadow: bool = False  # safety.mode: shadow (the pilot flies; modes are theirs)
     takeoff: bool = True  # mission.takeoff
     resume_on_restart: bool = False  # safety.on_restart: resume
+    # The saved progress of this very mission stopped short of its end: the last run ended on
+    # the ground mid-mission (an autopilot reboot, a failsafe landing). Taking off again by
+    # ourselves after an unexplained landing is the wrong guess: the pilot decides.
+    mission_interrupted: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -168,7 +172,8 @@ def decide_start(tel: TelemetrySnapshot, memory: ObserverMemory,
     Restart safety: a vehicle found armed and in the air is never armed or taken off again
     and never landed; in GUIDED it holds (or resumes, ``on_restart: resume``), in any other
     mode it is the pilot's. A takeoff happens only from the first decision, on the ground and
-    disarmed: never after a landing, never over a pilot's arming.
+    disarmed: never after a landing, never over a pilot's arming, never when the last run of
+    this mission ended on the ground before its end (``rules.mission_interrupted``).
     """
     first = memory.first_decision
     memory = replace(memory, first_decision=False)
@@ -179,7 +184,8 @@ def decide_start(tel: TelemetrySnapshot, memory: ObserverMemory,
             return (Event.AIRBORNE_PILOT,), memory
         resume = rules.resume_on_restart or rules.shadow
         return ((Event.AIRBORNE_RESUME if resume else Event.AIRBORNE),), memory
-    if first and rules.takeoff and not rules.shadow and not tel.armed and not tel.in_air:
+    if (first and rules.takeoff and not rules.shadow and not rules.mission_interrupted
+            and not tel.armed and not tel.in_air):
         return (Event.START,), memory
     # The pilot takes off; we take over once airborne in GUIDED (or shadow it).
     if airborne and ours:

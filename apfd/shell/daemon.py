@@ -277,6 +277,8 @@ class Daemon:
         action = ACTIONS[target]
         if action != "none" and target is not State.STOPPED:
             self._action_task = asyncio.get_running_loop().create_task(self._run_action(action, target))
+        if target is State.AVOIDING:
+            self._save_progress()  # on record from the first moment the mission flies
         if target is State.LANDED:
             flown = self.plan is not None and self.progress.done(self.plan)
             if self._faulted or not (flown or previous is State.PILOT or self.shadow):
@@ -407,6 +409,13 @@ class Daemon:
                 n, e = wp.north, wp.east
             wps.append(Target(n, e, down))
         self.plan = Mission(tuple(wps), self.cfg.mission.arrival_radius_m)
+        saved = self._saved_progress()
+        if saved is not None and saved.index < len(self.plan.waypoints):
+            self.rules = dataclasses.replace(self.rules, mission_interrupted=True)
+            log.warning("interrupted_mission_no_takeoff", waypoint=saved.index, progress_file=str(self.progress_file),
+                        detail="the last run of this mission ended on the ground before its end: "
+                               "no takeoff by apfd; the pilot takes off (then GUIDED hands over) "
+                               "or deletes the progress file to start anew")
         self.flight_log.write("origin", {"lat_deg": lat, "lon_deg": lon, "alt_m": alt,
                                          "waypoints": [[w.north_m, w.east_m, w.down_m] for w in wps]})
         log.info("origin", lat=lat, lon=lon, alt_m=alt, waypoints=len(wps))
@@ -432,6 +441,11 @@ class Daemon:
 
     def _load_progress(self) -> Progress:
         """The previous run's waypoint index, if it flew the same mission."""
+        return self._saved_progress() or Progress()
+
+    def _saved_progress(self) -> Progress | None:
+        """The progress on record for this very mission, or None (no file, another mission,
+        torn). A record exists once a run of the mission has flown (see :meth:`_set_state`)."""
         try:
             saved = json.loads(self.progress_file.read_text())
             if saved.get("waypoints") == self._plan_key():
@@ -440,7 +454,7 @@ class Daemon:
                     return Progress(index)
         except (OSError, ValueError, TypeError, KeyError, AttributeError):
             pass
-        return Progress()
+        return None
 
     # --- beacons ---------------------------------------------------------------------------
     def _on_datagram(self, data: bytes) -> None:
