@@ -166,6 +166,7 @@ def test_nominal_miss_distance_is_what_off_flies(default_model):
             continue
         (row,) = runner.run_encounter(default_model, 11, i, ["off"])
         assert row["min_sep_m"] == pytest.approx(f["miss_distance_m"], abs=2.5), (i, f)
+        assert row["min_sep_all_m"] == row["min_sep_m"]  # a pair: the own vehicle is in it
         checked += 1
         if checked == 4:
             break
@@ -179,6 +180,21 @@ def test_off_is_the_paper_attraction_alone_whatever_the_preset(default_model):
     assert off.preset == "paper" and not any(v.avoid for v in off.vehicles)
     assert runner.flown(runner.flown(scen, "safe"), "off") == off
     assert runner.flown(scen, "safe").preset == "safe" and runner.flown(scen, "safe").vehicles == scen.vehicles
+
+
+def test_two_non_avoiding_intruders_meeting_is_not_the_systems_loss():
+    """LoS counts pairs with an avoiding (equipped) vehicle in them; every pair is kept beside it."""
+    from apfd.sim import fast, metrics, scenario as scenario_mod
+
+    def leg(vid, n0, e0, n1, e1, **kw):
+        return {"id": vid, "start": {"north": n0, "east": e0}, "waypoints": [{"north": n1, "east": e1}], **kw}
+    scen = scenario_mod.from_dict({"apf": {"preset": "safe"}, "vehicles": [
+        leg(0, -300, 0, -100, 0),  # the own vehicle, far from the others
+        leg(1, 0, 300, 0, 500, avoid=False), leg(2, 0, 500, 0, 300, avoid=False)]})  # head-on, both non-avoiding
+    rep = metrics.evaluate(fast.run(scen, 1), None, 15.0)
+    assert rep.loss_of_separation  # between 1 and 2
+    sep = runner.equipped_min_separation(rep, {0})
+    assert sep is not None and sep > 150
 
 
 # --------------------------------------------------------------------------------------
@@ -322,7 +338,7 @@ def test_safety_case_renders_a_run(tmp_path):
         scen = scenario_mod.load(worst / e["file"])
         from apfd.sim.cli import evaluate_pair, run_pair
         rep = evaluate_pair(scen, *run_pair(scen, e["seed"]))
-        assert round(rep.min_separation_m, 3) == rows[(e["encounter"], "safe")]["min_sep_m"]
+        assert round(rep.min_separation_m, 3) == rows[(e["encounter"], "safe")]["min_sep_all_m"]
     assert cli.main([str(mp), "--encounters", "1", "--workers", "0", "--out", str(tmp_path / "none"), "--quiet",
                      "--presets", "off"]) == 0
     bad = subprocess.run([sys.executable, str(REPO / "tools/safety_case"), "--results", str(tmp_path / "none"),

@@ -44,13 +44,28 @@ def flown(scen: Scenario, preset: str) -> Scenario:
     return dataclasses.replace(scen, apf={**scen.apf, "preset": preset})
 
 
+def equipped_min_separation(rep: metrics.Report, equipped: set[int]) -> float | None:
+    """The closest approach in which at least one vehicle of ``equipped`` took part.
+
+    Two intruders that neither avoids can meet each other whatever the preset does: that pair
+    is no measure of the avoidance system (the ACAS convention: encounters of the equipped
+    aircraft). Each vehicle's min distance is over every other vehicle, so the smallest of the
+    equipped vehicles' is the smallest over the pairs that include one of them."""
+    d = [v.min_distance_m for v in rep.vehicles if v.id in equipped and v.min_distance_m is not None]
+    return min(d) if d else None
+
+
 def _row(enc: Encounter, preset: str, rep: metrics.Report, result, wall_s: float, cpu_s: float) -> dict[str, Any]:
     avoiding = [v for v in rep.vehicles if not v.hover and v.avoid]  # off: nobody
     excess = [_r(v.excess_time_s) for v in avoiding if v.excess_time_s is not None] if preset != OFF else []
+    # Equipage is the encounter's (who would avoid), the same for every preset, off included.
+    equipped = {v.id for v in enc.scenario.vehicles if v.avoid and not v.hover}
+    sep = equipped_min_separation(rep, equipped)
     return {
         "i": enc.index, "preset": preset, "seed": enc.seed,
-        "min_sep_m": _r(rep.min_separation_m),
-        "los": bool(rep.loss_of_separation),
+        "min_sep_m": _r(sep),  # pairs with an equipped vehicle (see equipped_min_separation)
+        "los": sep is not None and sep < enc.scenario.separation_m,
+        "min_sep_all_m": _r(rep.min_separation_m),  # every pair, two non-avoiding intruders included
         "deadlock": bool(rep.deadlock) if preset != OFF else False,
         "excess_s": excess,  # per avoiding vehicle (off: none, it is the reference)
         "timed_out": bool(result.info.get("timed_out")),
