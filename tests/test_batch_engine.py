@@ -187,6 +187,7 @@ def assert_tracks_close(name, a, b) -> float:
     return worst
 
 
+@pytest.mark.slow
 def test_suite_and_paper_tracks_match_the_fast_engine():
     """Every encounter of the suite, the paper's scenarios and two fault-laden runs, flown as one
     batch (independent groups) and each on the fast engine."""
@@ -199,6 +200,7 @@ def test_suite_and_paper_tracks_match_the_fast_engine():
     print(f"largest track difference over {len(named)} runs: {worst:.3g} m")
 
 
+@pytest.mark.slow
 def test_full_neighbour_tables_match(monkeypatch):
     """Tables that fill up (new senders refused, timed-out ones evicted) follow NeighborTable."""
     monkeypatch.setattr(fast, "MAX_NEIGHBORS", 3)
@@ -222,6 +224,7 @@ def test_run_many_takes_a_time_limit_per_run():
     assert_tracks_close("head_on, 30 s", fast.run(s, 0, max_time_s=30.0), short)
 
 
+@pytest.mark.slow
 def test_stragglers_are_handed_to_the_fast_engine():
     head_on = scenario.load(REPO / "configs/scenarios/suite/head_on.yaml")
     long = scenario.load(REPO / "configs/scenarios/suite/overtake.yaml")  # 151 s: the straggler

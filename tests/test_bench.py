@@ -40,6 +40,7 @@ def _finite_positive(x: object) -> bool:
     return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
 
 
+@pytest.mark.slow
 def test_batch_part_compares_the_engines(tmp_path: Path) -> None:
     res, md, proc = run_bench(tmp_path, "batch", 240)
     assert not res["errors"]
