@@ -148,9 +148,11 @@ def bounds(p: dict[str, Any]) -> list[str]:
                    f"not the crowd where all meet (after about {big['radius_m'] / 10:.0f} s).")
     e = p.get("encounters")
     if e and e["speedup"] < 10:
-        out.append(f"(5c) encounters: {e['speedup']:.1f}x. Per simulated second every vehicle costs a fixed number of "
-                   f"numpy operations; with two vehicles per encounter the batch is elementwise-bound, and "
-                   f"reproducing math.hypot bit for bit (about 25 operations per norm) is a large part of it.")
+        out.append(f"(5c) encounters: {e['speedup']:.1f}x. A batch pays a fixed number of numpy calls per physics "
+                   f"step for as long as its longest run flies, and the model's encounters differ in length (a "
+                   f"median of about 80 s, a tail to the time limit) and in size (2 to 8 vehicles), so most steps "
+                   f"carry few runs; identical two-vehicle head-ons in batches of 4000 ran at about 10x. Exact "
+                   f"math.hypot (about 25 numpy operations per norm) is a large part of the per-vehicle cost.")
     for r in p["swarm"]:
         want = 10.0 if r["vehicles"] == 256 else 1.0 if r["vehicles"] == 1000 else None
         if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:
