@@ -433,8 +433,11 @@ def boundary_lines(c: Collected, names: Sequence[str]) -> list[str]:
         out.append(f"- `{p}`: " + ("no speed-ratio bin has a LoS rate whose lower 95 % bound exceeds 1 %."
                                    if first_bad is None else
                                    f"from an intruder/own speed ratio of {first_bad:g} on, the LoS rate's lower 95 % "
-                                   "bound exceeds 1 %: a non-avoiding intruder that much faster overtakes or meets a "
-                                   "vehicle that cannot get out of its way in time."))
+                                   "bound exceeds 1 %" + (": the losses start with intruders no faster than the own "
+                                                          "vehicle, so speed alone does not explain them."
+                                                          if first_bad < 1 else
+                                                          ": a non-avoiding intruder that much faster overtakes or "
+                                                          "meets a vehicle that cannot get out of its way in time.")))
     return out + ["", f"(See the plot of LoS against the non-cooperative speed ratio above.)", ""]
 
 
