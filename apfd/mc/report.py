@@ -20,6 +20,7 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
+from apfd import plotting
 from apfd.mc import stats
 from apfd.mc.model import EncounterModel
 from apfd.mc.sampling import encounter
@@ -115,58 +116,47 @@ def collect(path: Path, presets: Sequence[str], worst_preset: str, n_worst: int 
 _COLOURS = {"off": "#888888", "paper": "#1f77b4", "safe": "#d62728"}
 
 
+def _legend(ax) -> None:
+    if ax.get_legend_handles_labels()[0]:  # a preset with no bins draws nothing
+        ax.legend(fontsize=8)
+
+
 def plots(c: Collected, img_dir: Path, prefix: str = "mc") -> dict[str, Path]:
     """One PNG per factor (LoS rate per bin with 95 % Clopper-Pearson bars), and the excess
     time distribution. Returns {name: path}."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     img_dir.mkdir(parents=True, exist_ok=True)
     out: dict[str, Path] = {}
     for f, (key, edges, label) in FACTORS.items():
-        fig, ax = plt.subplots(figsize=(7.0, 3.6))
-        width = (edges[-1] - edges[0]) / (len(edges) - 1)
-        for k, p in enumerate(c.presets):
-            xs, ys, lo, hi = [], [], [], []
-            for b, (n, los) in enumerate(c.bins[f][p]):
-                if n == 0:
-                    continue
-                a, z = stats.clopper_pearson(los, n)
-                x = 0.5 * (edges[b] + edges[b + 1]) + (k - 1) * 0.08 * width
-                xs.append(x)
-                ys.append(los / n)
-                lo.append(los / n - a)
-                hi.append(z - los / n)
-            if xs:
-                ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o-", ms=4, capsize=3, label=p,
-                            color=_COLOURS.get(p), lw=1.2)
-        ax.set_xlabel(label)
-        ax.set_ylabel("P(loss of separation)")
-        ax.set_ylim(bottom=0)
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-        fig.tight_layout()
         path = img_dir / f"{prefix}-los-vs-{f}.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
+        with plotting.figure(path, f"loss of separation against {label}", label, "P(loss of separation)",
+                             ylim_bottom=0, legend=None) as ax:
+            width = (edges[-1] - edges[0]) / (len(edges) - 1)
+            for k, p in enumerate(c.presets):
+                xs, ys, lo, hi = [], [], [], []
+                for b, (n, los) in enumerate(c.bins[f][p]):
+                    if n == 0:
+                        continue
+                    a, z = stats.clopper_pearson(los, n)
+                    x = 0.5 * (edges[b] + edges[b + 1]) + (k - 1) * 0.08 * width
+                    xs.append(x)
+                    ys.append(los / n)
+                    lo.append(los / n - a)
+                    hi.append(z - los / n)
+                if xs:
+                    ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o-", ms=4, capsize=3, label=p,
+                                color=_COLOURS.get(p), lw=1.2)
+            _legend(ax)
         out[f] = path
-    fig, ax = plt.subplots(figsize=(7.0, 3.6))
-    for p in c.presets:
-        ex = np.sort(c.excess[p])
-        if len(ex):
-            ax.plot(ex, np.arange(1, len(ex) + 1) / len(ex), label=f"{p} ({len(ex)} vehicles)", color=_COLOURS.get(p))
-    ax.set_xscale("symlog", linthresh=1.0)
-    ax.set_xlabel("excess time over the same vehicle without avoidance (s)")
-    ax.set_ylabel("share of avoiding vehicles")
-    ax.grid(alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
     path = img_dir / f"{prefix}-excess-time.png"
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    xlabel = "excess time over the same vehicle without avoidance (s)"
+    with plotting.figure(path, "excess time, cumulative", xlabel, "share of avoiding vehicles", legend=None) as ax:
+        for p in c.presets:
+            ex = np.sort(c.excess[p])
+            if len(ex):
+                ax.plot(ex, np.arange(1, len(ex) + 1) / len(ex), label=f"{p} ({len(ex)} vehicles)",
+                        color=_COLOURS.get(p))
+        ax.set_xscale("symlog", linthresh=1.0)
+        _legend(ax)
     out["excess-time"] = path
     return out
 
