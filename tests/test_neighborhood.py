@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 from apfd.core.beacon import Beacon, Status
 from apfd.core.geo import GeoOrigin
-from apfd.core.neighborhood import (ADSB_ID_BASE, ADSB_TIMEOUT_S, SilentNeighbors, assemble, neighbor_kind,
-                                    neighbor_state, ned_view)
+from apfd.core.neighborhood import (ADSB_ID_BASE, ADSB_TIMEOUT_S, SilentNeighbors, assemble, beacon_state,
+                                    neighbor_kind)
 from apfd.core.neighbors import NeighborTable
 from apfd.core.state import NeighborState
 
@@ -39,9 +39,8 @@ def test_kind_rule():
 
 def test_a_beacon_in_our_frame_keeps_every_number():
     b = beacon(7, north_m=25.0)
-    view = ned_view(b, ORIGIN)
     n, e, d = ORIGIN.to_ned(b.lat_deg, b.lon_deg, b.alt_m)
-    assert neighbor_state(view, 0.3, "beacon") == NeighborState(7, n, e, d, 1.0, -2.0, 0.5, 0.3, "beacon")
+    assert beacon_state(b, ORIGIN, 0.3, "beacon") == NeighborState(7, n, e, d, 1.0, -2.0, 0.5, 0.3, "beacon")
 
 
 def test_assemble_orders_table_then_silent_then_adsb_and_drops_old_adsb():

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Container, Iterable, Mapping
-from typing import NamedTuple, Protocol
+from typing import Protocol
 
 from apfd.core.adsb import ADSB_ID_BASE
 from apfd.core.beacon import Beacon, Status
@@ -24,18 +24,6 @@ ADSB_TIMEOUT_S = 10.0  # ADS-B traffic not heard for this long is dropped
 
 class NedBeacon(Protocol):
     """A beacon's position and velocity in our NED frame (metres, m/s)."""
-
-    sender_id: int
-    north_m: float
-    east_m: float
-    down_m: float
-    vn_m_s: float
-    ve_m_s: float
-    vd_m_s: float
-
-
-class NedView(NamedTuple):
-    """A received :class:`~apfd.core.beacon.Beacon` seen in our NED frame."""
 
     sender_id: int
     north_m: float
@@ -69,11 +57,12 @@ def neighbor_state(b: NedBeacon, age_s: float, kind: str) -> NeighborState:
     return NeighborState(b.sender_id, b.north_m, b.east_m, b.down_m, b.vn_m_s, b.ve_m_s, b.vd_m_s, age_s, kind)
 
 
-def ned_view(b: Beacon, origin: GeoOrigin) -> NedView:
-    """A received beacon in the NED frame about ``origin``."""
+def beacon_state(b: Beacon, origin: GeoOrigin, age_s: float, kind: str) -> NeighborState:
+    """A received (geodetic) beacon as the controller's view of it, in the NED frame about
+    ``origin``: the same numbers :func:`neighbor_state` gives for a beacon already in NED."""
     n, e, d = origin.to_ned(b.lat_deg, b.lon_deg, b.alt_m)
     vn, ve, vd = b.vel_ned_m_s
-    return NedView(b.sender_id, n, e, d, vn, ve, vd)
+    return NeighborState(b.sender_id, n, e, d, vn, ve, vd, age_s, kind)
 
 
 def adsb_state(icao: int, a: AdsbReport, age_s: float, origin: GeoOrigin) -> NeighborState:
@@ -121,9 +110,8 @@ def assemble(snapshot: Iterable[tuple[Beacon, float]], silent: SilentNeighbors,
     """Every known vehicle in our NED frame with the age of what we know of it: the table's
     ``snapshot`` (beacon, age), the silent ones, the ADS-B traffic. Returns the neighbours and
     the ADS-B ids past :data:`ADSB_TIMEOUT_S` (for the caller to drop)."""
-    out = [neighbor_state(ned_view(b, origin), age_s, neighbor_kind(bool(b.flags & Status.PILOT)))
-           for b, age_s in snapshot]
-    out += [neighbor_state(ned_view(b, origin), now_s - rx_s, neighbor_kind(True, silent=True))
+    out = [beacon_state(b, origin, age_s, neighbor_kind(bool(b.flags & Status.PILOT))) for b, age_s in snapshot]
+    out += [beacon_state(b, origin, now_s - rx_s, neighbor_kind(True, silent=True))
             for b, rx_s in silent.entries.values()]
     stale = []
     for icao, a in adsb.items():
