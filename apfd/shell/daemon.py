@@ -617,12 +617,11 @@ class Daemon:
                       their_seq=b.seq, count=self.receiver.counters.get("id_conflict", 0))
         if others:
             log.error("stream_conflict", ids=list(others), count=self.table.counters["stream_conflict"])
-        _, known_others, _ = self._identity_alarm or (False, (), None)
-        if own and not (self._identity_alarm and self._identity_alarm[0]):
+        was_own, was_others, _ = self._identity_alarm or (False, (), None)
+        if own and not was_own:
             self.gcs.id_conflict(self.cfg.vehicle.id)  # the pilot hears it once, when it begins
-        for sid in others:
-            if sid not in known_others:
-                self.gcs.id_conflict(sid)
+        for sid in sorted(set(others) - set(was_others)):
+            self.gcs.id_conflict(sid)
         self._identity_alarm = key
         text = self.state.value
         if own:
