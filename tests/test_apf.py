@@ -6,7 +6,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apfd.core import apf
 from apfd.core.apf import ApfParams, Target, attraction_speed, compute, gated_in, repulsion_speed
 from apfd.core.presets import make_params
 from apfd.core.state import NeighborState, OwnState

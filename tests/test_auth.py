@@ -4,7 +4,6 @@ sender's expiry and restart), every dropped beacon counted in the log's stop rec
 
 from __future__ import annotations
 
-import os
 import secrets
 import signal
 import socket

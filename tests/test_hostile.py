@@ -13,7 +13,6 @@ The 100 000-packet fuzz of the receive path is tests/test_receive_path.py. Here:
 
 from __future__ import annotations
 
-import math
 import os
 import random
 import secrets

@@ -306,7 +306,6 @@ def compute(
     ttr_beacon = params.time_to_react
     ttr_adsb = params.adsb_time_to_react if params.adsb_time_to_react > 0 else params.time_to_react
     closing_gate = params.closing_gate
-    own_speed = math.hypot(ovn, ove)
     caution_r, stale_after = params.stale_caution_radius_m, params.stale_after_s
     min_radius, hold_s, alpha = params.min_radius_m, params.gate_hold_s, params.alpha
     tie_break, fade_m, evade = params.tie_break, params.gate_fade_m, params.evade_noncoop

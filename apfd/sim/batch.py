@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import random
 import time
 from collections import defaultdict
 from typing import Callable, NamedTuple, Sequence
@@ -869,7 +868,6 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
 
     def control(tick: np.ndarray, t: float) -> None:
         nt = len(tick)
-        own = F.own
         pairs_o = np.zeros(0, dtype=np.int64)
         pflat = np.zeros(0, dtype=np.int64)
         av = F.avoid[tick]

@@ -380,7 +380,6 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
         v.sample_telemetry()
     # What a receiver learns from the beacon's PILOT ("not avoiding") flag, as the daemon does.
     kind_of = {v.id: neighbor_kind(not_avoiding=not v.avoid or v.hover) for v in vehicles}
-    delay_max_s = f.beacon_delay_s + (REORDER_DELAY_S[1] if f.beacon_reorder > 0 else 0.0)
     deliver_r2 = deliver_r * deliver_r
     cell_m = deliver_r + 2.0 * speed_bound * GRID_STEPS * DT_S * 2.0 if cut_on else math.inf
     use_grid = cut_on and len(vehicles) > 16
