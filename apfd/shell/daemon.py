@@ -394,9 +394,6 @@ class Daemon:
                     await self._request_streams("stale" if stale else "home")
             was = tel.connected
 
-    def _position_usable(self, now_s: float) -> bool:
-        return position_usable(self._snapshot(now_s), self.rules)
-
     def _set_origin(self) -> None:
         lat, lon, alt = self.vehicle.telemetry.home
         self.origin = GeoOrigin(lat, lon, alt)
@@ -462,10 +459,9 @@ class Daemon:
         clock_us = time.time_ns() // 1000 + int(self.cfg.beacon.clock_offset_s * 1e6)
         self.receiver.handle(data, time.monotonic(), clock_us)
 
-    def _status_flags(self, now_s: float) -> Status:
+    def _status_flags(self, snap: TelemetrySnapshot) -> Status:
         steering = not (self.passive or self.shadow) and self.cfg.apf.avoid
-        return beacon_flags(self._snapshot(now_s), self.state, self.rules, steering=steering,
-                            manoeuvring=self.last_diag_avoiding)
+        return beacon_flags(snap, self.state, self.rules, steering=steering, manoeuvring=self.last_diag_avoiding)
 
     async def _beacon_send(self) -> None:
         period = 1.0 / self.cfg.beacon.rate_hz
@@ -479,14 +475,15 @@ class Daemon:
                 next_s = now_s  # late (stalled loop): no burst to catch up
             # Beacon whenever our position is worth anything, whatever the state (also
             # degraded GPS: the beacon carries the error; also yielded to the pilot).
-            if self.transport is None or not self._position_usable(now_s):
+            snap = self._snapshot(now_s)  # one reading of the telemetry per beacon
+            if self.transport is None or not position_usable(snap, self.rules):
                 continue
             self.seq = (self.seq + 1) & 0xFFFFFFFF
             b = Beacon(sender_id=self.cfg.vehicle.id, epoch=self.epoch, seq=self.seq,
                        timestamp_us=time.time_ns() // 1000 + int(self.cfg.beacon.clock_offset_s * 1e6),
                        lat_deg=tel.lat_deg, lon_deg=tel.lon_deg,
                        alt_m=tel.abs_alt_m, vel_ned_m_s=_clamp_vel(tel.vel_ned_m_s),
-                       flags=self._status_flags(now_s), gps_error_m=self._gps_error_m())
+                       flags=self._status_flags(snap), gps_error_m=self._gps_error_m())
             try:
                 data = beacon_codec.encode(b, self.keyring)
             except beacon_codec.BeaconError as exc:
