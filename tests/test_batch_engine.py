@@ -111,7 +111,8 @@ def batch_inputs(cases):
                          ("down_m", n.down_m), ("vn", n.vn_m_s), ("ve", n.ve_m_s), ("age_s", n.age_s),
                          ("kind", batch.KIND_CODES[n.kind]), ("has_side", held is not None),
                          ("side", held[0] if held else 0), ("side_since", held[1] if held else 0.0),
-                         ("gated_at", gated.get(n.sender_id, -math.inf))):
+                         ("gated_at", gated.get(n.sender_id, -math.inf)),
+                         ("speed", math.hypot(n.vn_m_s, n.ve_m_s))):
                 cols[k].append(v)
     dtypes = {"owner": np.int64, "sender_id": np.int64, "kind": np.int64, "has_side": bool, "side": np.int8}
     nb = batch.Pairs(**{k: np.array(v, dtype=dtypes.get(k, float)) for k, v in cols.items()})

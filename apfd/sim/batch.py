@@ -171,6 +171,17 @@ def _hypot_above(x: np.ndarray, y: np.ndarray, bound) -> tuple[np.ndarray, np.nd
     return above, norm
 
 
+def _hypot_below(x: np.ndarray, y: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """``hypot(x, y) < bound``, the exact hypot only where ``x*x + y*y`` leaves it open."""
+    q = x * x + y * y
+    b2 = bound * bound
+    below = q < b2 * (1.0 - 1e-9)
+    maybe = np.flatnonzero(~below & ~(q > b2 * (1.0 + 1e-9)))
+    if len(maybe):
+        below[maybe] = hypot(x[maybe], y[maybe]) < bound[maybe]
+    return below
+
+
 def _limit(vn: np.ndarray, ve: np.ndarray, max_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """apf.limit, elementwise: scaled to ``max_norm`` where longer; and where it clipped."""
     clip, norm = _hypot_above(vn, ve, max_norm)
@@ -185,13 +196,6 @@ def _pmax0(x: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------
 # The controller, vectorised
-
-class _WaitParams(NamedTuple):
-    """What apf._wait reads of ApfParams."""
-
-    v_max: float
-    yield_radius_m: float
-
 
 class Params:
     """The controller parameters of many vehicles: one row per ApfParams field (one column per
@@ -253,6 +257,7 @@ class Pairs(NamedTuple):
     side: np.ndarray
     side_since: np.ndarray
     gated_at: np.ndarray
+    speed: np.ndarray | None = None  # math.hypot(vn, ve), as the beacon carries it (else computed)
 
 
 class Own(NamedTuple):
@@ -336,7 +341,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     vert_m = Q["vertical_margin_m"]
     vertical = (vert_m > 0.0) & (np.abs(nb.down_m - od[o]) > vert_m)
     # apf.target_occupant / _wait (safe, feature 8): wait at a distance from the nearest
-    # neighbour with priority that holds the target (few vehicles at once: a loop over them)
+    # neighbour with priority that holds the target
     yield_r = A["yield_radius_m"]
     reach = np.where(yield_r > 0.0, 2.0 * yield_r + apf.RETREAT_M, 0.0)
     near_goal = has_t & (tdist < reach)
@@ -347,14 +352,22 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         leaving = np.where(dg > COINCIDENT_M, (off_n * nb.vn + off_e * nb.ve) / dg, 0.0)
         prio = (nb.kind != 0) | (nb.sender_id < own_id[o])
         occ = near_goal[o] & prio & ~vertical & (dg < yield_r[o]) & (leaving < apf.LEAVING_M_S)
-        for i in np.unique(o[occ]):
-            pairs = np.flatnonzero(occ & (o == i))
-            gaps = [math.hypot(float(on[i]) - float(nb.north_m[k]), float(oe[i]) - float(nb.east_m[k]))
-                    for k in pairs]
-            k = pairs[int(np.argmin(gaps))]  # the first of equal gaps, as the scalar loop
-            me = apf.OwnState(float(on[i]), float(oe[i]), 0.0, 0.0, 0.0, 0.0)
-            it = apf.NeighborState(0, float(nb.north_m[k]), float(nb.east_m[k]), 0.0, 0.0, 0.0, 0.0, 0.0)
-            att_n[i], att_e[i] = apf._wait(me, it, _WaitParams(float(v_max[i]), float(yield_r[i])))
+        if occ.any():  # per vehicle the nearest occupant (the first of equal gaps, as the scalar loop)
+            k = np.flatnonzero(occ)
+            away_n = on[o[k]] - nb.north_m[k]
+            away_e = oe[o[k]] - nb.east_m[k]
+            gap = hypot(away_n, away_e)
+            first = np.lexsort((k, gap, o[k]))  # by vehicle, then gap, then pair order
+            pick = first[np.r_[True, o[k][first][1:] != o[k][first][:-1]]]
+            i, away_n, away_e, gap = o[k][pick], away_n[pick], away_e[pick], gap[pick]
+            # apf._wait: Python's max(-half, min(half, x)), towards or away from the occupant
+            half = v_max[i] / 2.0
+            x = apf.WAIT_GAIN_1_S * (yield_r[i] + apf.RETREAT_M - gap)
+            x = np.where(x < half, x, half)
+            x = np.where(x > -half, x, -half)
+            apart_ = gap > COINCIDENT_M
+            att_n[i] = np.where(apart_, away_n / gap * x, 0.0)
+            att_e[i] = np.where(apart_, away_e / gap * x, 0.0)
 
     # --- eq. 2 and 3, per (vehicle, neighbour)
     now = t_s[o]
@@ -369,7 +382,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     gps_m = Q["gps_margin_m"]
     d = d_true - np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
     d = np.where(d < COINCIDENT_M, COINCIDENT_M, d)
-    r = hypot(nvn, nve)
+    r = hypot(nvn, nve) if nb.speed is None else nb.speed.copy()
     apart = d_true > COINCIDENT_M
     closing = np.where(apart, ((nvn - ovn[o]) * rel_n + (nve - ove[o]) * rel_e) / d_true, 0.0)
     r = np.where(Q["closing_gate"] & (closing > r), closing, r)
@@ -402,6 +415,10 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     has_side, side, since = nb.has_side.copy(), nb.side.copy(), nb.side_since.copy()
     ev = gin & Q["evade_noncoop"] & (nb.kind != 0)
     tb = gin & Q["tie_break"] & ~ev
+    if ev.any() or tb.any():  # per vehicle: the course (to the target, else the velocity), its norm
+        use_t = tdist > COINCIDENT_M  # tdist is hypot(to_n, to_e), 0 without a target
+        course_n = np.where(use_t, to_n, ovn)
+        course_e = np.where(use_t, to_e, ove)
     if ev.any():  # apf._evade (safe, feature 7): square to the relative velocity, the wider side
         k = np.flatnonzero(ev)
         ok_ = o[k]
@@ -429,10 +446,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         g_l = np.where(g_l < push, g_l, push)
         right_m = miss + g_r * t_cpa
         left_m = -miss + g_l * t_cpa
-        tn_, te_ = to_n[ok_], to_e[ok_]
-        use_t = hypot(tn_, te_) > COINCIDENT_M
-        c0 = np.where(use_t, tn_, ovn[ok_])
-        c1 = np.where(use_t, te_, ove[ok_])
+        c0, c1 = course_n[ok_], course_e[ok_]
         want = np.where(np.abs(right_m - left_m) >= A["tie_break_miss_m"][ok_],
                         np.where(right_m > left_m, 1, -1),
                         np.where(right1 * c0 - right0 * c1 >= 0.0, 1, -1)).astype(side.dtype)
@@ -445,11 +459,8 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     if tb.any():
         k = np.flatnonzero(tb)
         ok_ = o[k]
-        tn_, te_ = to_n[ok_], to_e[ok_]
-        use_t = hypot(tn_, te_) > COINCIDENT_M
-        c0 = np.where(use_t, tn_, ovn[ok_])
-        c1 = np.where(use_t, te_, ove[ok_])
-        cnorm = hypot(c0, c1)
+        c0, c1 = course_n[ok_], course_e[ok_]
+        cnorm = np.where(use_t, tdist, hypot(ovn, ove))[ok_]
         cos_b = (c0 * -dir_n[k] + c1 * -dir_e[k]) / cnorm
         ahead = (cnorm > COINCIDENT_M) & (cos_b > P["cos_front"][ok_])
         vr0 = ovn[ok_] - nvn[k]
@@ -460,7 +471,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         cpa0 = rn + vr0 * t_cpa
         cpa1 = re + vr1 * t_cpa
         cross = c0 * cpa1 - c1 * cpa0
-        tie = (nb.kind[k] == 0) | (hypot(cpa0, cpa1) < A["tie_break_miss_m"][ok_])
+        tie = (nb.kind[k] == 0) | _hypot_below(cpa0, cpa1, A["tie_break_miss_m"][ok_])
         want = np.where(ahead, np.where(tie | (cross > 0), 1, -1), 0).astype(side.dtype)
         held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < A["tie_break_hold_s"][ok_]))
         side[k] = np.where(held, side[k], want)
@@ -916,7 +927,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             rx = F.rx_s.ravel()[pflat]
             nb = Pairs(pairs_o, F.id[snd], B[0], B[1], B[2], B[3], B[4], _pmax0(t - rx),
                        F.noncoop[snd].astype(np.int64), F.has_side.ravel()[pflat], F.side.ravel()[pflat],
-                       F.side_since.ravel()[pflat], F.gated_at.ravel()[pflat])
+                       F.side_since.ravel()[pflat], F.gated_at.ravel()[pflat], B[5])
             cnt_v["neighbors_passed"] += np.bincount(veh, minlength=V)
         else:
             nb = Pairs(*([np.zeros(0, dtype=np.int64)] * 2 + [np.zeros(0)] * 6 + [np.zeros(0, dtype=np.int64)]
