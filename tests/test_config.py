@@ -395,17 +395,14 @@ def assert_safe_command(params: ApfParams, own: OwnState, nb: NeighborState, tar
     (term,) = out.diagnostics.neighbors
     if params.min_radius_m >= params.ds:
         assert term.gated_in, term  # inside ds and inside the always-react radius
-    if params.evade_noncoop and nb.kind != "beacon":
-        # Feature 7 turns the repulsion across the relative track of a vehicle that does not
-        # avoid, on purpose: the command keeps its attraction towards it and steps sideways
-        # (docs/safety.md, "what the property does not cover").
-        return
     if term.gated_in:
         towards = (c.vn_m_s * rel[0] + c.ve_m_s * rel[1]) / horizontal
         # A tie-break turns the repulsion sideways by its angle: the command may then close
         # on the neighbour by v_max (1 - cos angle) while it passes, never faster than at 45 deg.
         angle = min(params.tie_break_angle_deg, 45.0)
         slide = 1 - math.cos(math.radians(angle)) if params.tie_break else 0.0
+        if params.evade_noncoop and nb.kind != "beacon":
+            slide = 0.0  # feature 7's guard: no closing at all on a vehicle that does not avoid
         assert towards <= params.v_max * slide + 1e-6 * params.v_max, (towards, term)
 
 

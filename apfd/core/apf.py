@@ -27,6 +27,9 @@ COINCIDENT_M = 1.0e-6
 LEAVING_M_S = 2.5
 RETREAT_M = 5.0
 WAIT_GAIN_1_S = 0.5
+# Feature 7: a non-avoiding vehicle whose track passes us closer than this is dead ahead (an
+# exact tie, broken by the rule of the road); farther, we step to the side its track is not on.
+EVADE_TIE_M = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -310,6 +313,7 @@ def compute(
     min_radius, hold_s, alpha = params.min_radius_m, params.gate_hold_s, params.alpha
     tie_break, fade_m, evade = params.tie_break, params.gate_fade_m, params.evade_noncoop
     hypot = math.hypot
+    guards: list[tuple[NeighborState, tuple[float, float], float, bool]] = []  # feature 7's velocity obstacles
     for n in neighbors:
         sid = n.sender_id
         if vertical_m > 0.0 and abs(n.down_m - od) > vertical_m:
@@ -355,7 +359,8 @@ def compute(
         else:
             direction = _coincident_direction(to_target, own_id)
         if evade and n.kind != "beacon":
-            direction = _evade(direction, magnitude, to_target, n, own, rel, sides, now_s, params)
+            direction = _evade(direction, magnitude, to_target, n, own, rel, sides, now_s, params, d < min_radius)
+            guards.append((n, rel, d_true, adsb))
         elif tie_break:
             direction = _tie_break(direction, to_target, n, own, rel, sides, now_s, params)
         if reason != "gate_hold":
@@ -367,6 +372,9 @@ def compute(
 
     repulsion, repulsion_clipped = limit((rep_n, rep_e), v_max)
     total, command_clipped = limit((attraction[0] + repulsion[0], attraction[1] + repulsion[1]), v_max)
+    for n, rel, d_true, adsb in guards:
+        total = _guard(total, n, rel, d_true, params.ds + (adsb_margin if adsb else gps_margin),
+                       sides.get(n.sender_id, (0, 0.0))[0], v_max)
 
     if caution:
         total, _ = limit(total, params.stale_speed_m_s)
@@ -447,7 +455,7 @@ def _tie_break(direction: tuple[float, float], to_target: tuple[float, float], n
 
 def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[float, float], n: NeighborState,
            own: OwnState, rel: tuple[float, float], sides: dict[int, tuple[int, float]], now_s: float,
-           params: ApfParams) -> tuple[float, float]:
+           params: ApfParams, committed: bool = False) -> tuple[float, float]:
     """Safe preset, feature 7: step off the track of a vehicle that does not avoid.
 
     Eq. 3 pushes straight away from the neighbour. For a faster vehicle overtaking from
@@ -457,11 +465,15 @@ def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[flo
     relative track: the repulsion is turned perpendicular to the relative velocity, to the
     side with the larger miss at the closest point of approach (CPA) that we can reach: the
     miss there now plus what a push adds by then within ``v_max`` (so a crossing vehicle
-    that is faster is passed behind); a difference under ``tie_break_miss_m`` is a tie,
-    broken to the right of our course. Any bearing: ahead, beside or behind. A vehicle
+    that is faster is passed behind); within ``tie_break_miss_m`` of a tie the side away from
+    its track (a hovering own vehicle stepped right into it), and with its track through us
+    (under ``EVADE_TIE_M``) the right of our course. Any bearing: ahead, beside or behind. A vehicle
     moving away from us gets plain repulsion. The side, once chosen, is held for
-    ``tie_break_hold_s``. Cooperative apfd vehicles keep the right-hand rule (feature 1):
-    they avoid too.
+    ``tie_break_hold_s``, and for good once it is inside ``min_radius_m`` (``committed``):
+    a side changed late sends us across its track (an MC crossing flipped at 18 m and met the
+    intruder at 2.8 m). Cooperative apfd vehicles keep the right-hand rule (feature 1):
+    they avoid too. The command itself is then kept out of its velocity obstacle by
+    :func:`_guard`.
     """
     vr_n, vr_e = own.vn_m_s - n.vn_m_s, own.ve_m_s - n.ve_m_s  # our velocity relative to it
     vr2 = vr_n * vr_n + vr_e * vr_e
@@ -484,8 +496,75 @@ def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[flo
     right_m, left_m = miss_m + gain_right * t_cpa, -miss_m + gain_left * t_cpa
     if abs(right_m - left_m) >= params.tie_break_miss_m:
         want = 1 if right_m > left_m else -1
+    elif abs(miss_m) > EVADE_TIE_M:  # a near tie: away from its track, never across it
+        want = 1 if miss_m > 0.0 else -1
     else:  # a tie (the same line): the right of our course
         course = to_target if math.hypot(*to_target) > COINCIDENT_M else (own.vn_m_s, own.ve_m_s)
         want = 1 if right_e * course[0] - right_n * course[1] >= 0.0 else -1
-    side = _side(sides, n.sender_id, want, now_s, params.tie_break_hold_s)
+    side = _side(sides, n.sender_id, want, now_s, math.inf if committed else params.tie_break_hold_s)
     return (side * right_n, side * right_e)
+
+
+def _guard(command: tuple[float, float], n: NeighborState, rel: tuple[float, float], distance_m: float,
+           radius_m: float, side: int, v_max: float) -> tuple[float, float]:
+    """Safe preset, feature 7: keep the command out of a non-avoiding vehicle's velocity obstacle.
+
+    Repulsion is summed with the attraction, so an attraction across the intruder's track
+    cancels the sideways step (an MC crossing kept flying at 5.4 m/s into a vehicle that was
+    going to miss it by 12.8 m, and met it at 6.8 m). This acts on the command instead: with
+    the neighbour flying straight on at its velocity, our velocity relative to it must not
+    bring us within ``radius_m`` (``ds`` plus the GPS margin) of it. A relative velocity
+    inside that cone is moved to its edge on the side ``_evade`` holds (the one the closest
+    approach lies on; 0, no side yet: the nearer edge), keeping its speed along the edge, as
+    close to the command as ``v_max`` allows. Already within ``radius_m``: the command is not
+    allowed to close on it, and moves away at least as fast as it comes towards us (as far
+    as ``v_max`` goes). Pure kinematics on the command: what any multirotor can fly.
+    """
+    if distance_m <= COINCIDENT_M:
+        return command
+    un, ue = rel[0] / distance_m, rel[1] / distance_m  # from it to us
+    cn, ce = command
+    if distance_m <= radius_m:  # inside: no closing
+        need = n.vn_m_s * un + n.ve_m_s * ue
+        need = need if need > 0.0 else 0.0
+        away = cn * un + ce * ue
+        if away >= need:
+            return command
+        cn, ce = cn + (need - away) * un, ce + (need - away) * ue
+        if cn * cn + ce * ce <= v_max * v_max:
+            return (cn, ce)
+        a = need if need < v_max else v_max
+        tn, te = cn - need * un, ce - need * ue  # the part across the line of sight
+        tnorm = math.hypot(tn, te)
+        room = math.sqrt(v_max * v_max - a * a)
+        scale = room / tnorm if tnorm > room else 1.0
+        return (a * un + tn * scale, a * ue + te * scale)
+    vn, ve = cn - n.vn_m_s, ce - n.ve_m_s  # our velocity relative to it
+    approach = vn * un + ve * ue
+    if approach >= 0.0:
+        return command
+    speed = math.hypot(vn, ve)
+    miss = (vn * ue - ve * un) * distance_m / speed  # signed miss at the closest approach (+: its right)
+    if abs(miss) >= radius_m:
+        return command
+    if side == 0:
+        side = 1 if miss >= 0.0 else -1
+    # The cone's edge on that side: from us towards it, turned by asin(radius / distance).
+    sin_b = radius_m / distance_m
+    cos_b = math.sqrt(1.0 - sin_b * sin_b)
+    wn, we = -un, -ue
+    en, ee = cos_b * wn - side * sin_b * we, cos_b * we + side * sin_b * wn
+    along = vn * en + ve * ee
+    lam = along if along > 0.0 else 0.0
+    # The edge is n.v + lam * e; the speeds on it within v_max are lam in [lo, hi].
+    b = n.vn_m_s * en + n.ve_m_s * ee
+    disc = b * b - (n.vn_m_s * n.vn_m_s + n.ve_m_s * n.ve_m_s - v_max * v_max)
+    if disc < 0.0:  # the edge is out of reach (a much faster intruder): the nearest we can fly
+        return limit((n.vn_m_s + lam * en, n.ve_m_s + lam * ee), v_max)[0]
+    root = math.sqrt(disc)
+    lo, hi = -b - root, -b + root
+    if hi < 0.0:
+        return limit((n.vn_m_s + lam * en, n.ve_m_s + lam * ee), v_max)[0]
+    lam = hi if lam > hi else (lo if lam < lo else lam)
+    lam = lam if lam > 0.0 else 0.0
+    return (n.vn_m_s + lam * en, n.ve_m_s + lam * ee)

@@ -449,8 +449,10 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         c0, c1 = course_n[ok_], course_e[ok_]
         want = np.where(np.abs(right_m - left_m) >= A["tie_break_miss_m"][ok_],
                         np.where(right_m > left_m, 1, -1),
-                        np.where(right1 * c0 - right0 * c1 >= 0.0, 1, -1)).astype(side.dtype)
-        held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < A["tie_break_hold_s"][ok_]))
+                        np.where(np.abs(miss) > apf.EVADE_TIE_M, np.where(miss > 0.0, 1, -1),
+                                 np.where(right1 * c0 - right0 * c1 >= 0.0, 1, -1))).astype(side.dtype)
+        held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < A["tie_break_hold_s"][ok_])
+                              | (d[k] < min_r[k]))  # committed inside min_radius_m
         side[k] = np.where(held, side[k], want)
         since[k] = np.where(held, since[k], now[k])
         has_side[k] = True
@@ -497,6 +499,14 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
 
     rep_n, rep_e, _ = _limit(rep_n, rep_e, v_max)
     tot_n, tot_e, _ = _limit(att_n + rep_n, att_e + rep_e, v_max)
+    if ev.any():  # apf._guard (safe, feature 7): per pair, in pair order (few pairs: the scalar rule itself)
+        radius = Q["ds"] + np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
+        for k in np.flatnonzero(ev).tolist():
+            i = int(o[k])
+            it = apf.NeighborState(0, 0.0, 0.0, 0.0, float(nvn[k]), float(nve[k]), 0.0, 0.0)
+            tot_n[i], tot_e[i] = apf._guard((float(tot_n[i]), float(tot_e[i])), it,
+                                            (float(rel_n[k]), float(rel_e[k])), float(d_true[k]),
+                                            float(radius[k]), int(side[k]) if has_side[k] else 0, float(v_max[i]))
     cn, ce, _ = _limit(tot_n, tot_e, A["stale_speed_m_s"])
     tot_n = np.where(caution, cn, tot_n)
     tot_e = np.where(caution, ce, tot_e)
