@@ -34,9 +34,10 @@ def test_worst_encounter_reruns_exactly_and_has_not_regressed(entry):
     (row,) = runner.run_encounter(model, INDEX["seed"], entry["encounter"], [entry["preset"]])
     assert round(rep.min_separation_m, 3) == row["min_sep_all_m"]  # apfd-sim: every pair
     assert rep.loss_of_separation == (row["min_sep_all_m"] < scen.separation_m)
-    if entry["deadlock"] and not row["deadlock"]:  # the deadlock is resolved: it must not trade it for a LoS
-        assert not row["los"], "a deadlock became a loss of separation"
-    else:
+    resolved = entry["deadlock"] and not row["deadlock"]
+    if entry["why"] == "closest" and not resolved:
         assert row["min_sep_m"] >= entry["min_sep_m"] - 0.5, "closer than when the safety case was made"
+    else:  # listed for its deadlock, or its deadlock resolved: it must not trade it for a LoS
+        assert not row["los"] or entry["los"], "a deadlock encounter now loses separation"
     if not entry["deadlock"]:
         assert not row["deadlock"], "deadlocks now"

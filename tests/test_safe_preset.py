@@ -54,6 +54,44 @@ def test_tie_break_side_is_held_against_flip_flop():
     assert out3.command.ve_m_s < 0
 
 
+def test_an_apfd_vehicle_already_passing_on_our_right_is_passed_there_not_crossed():
+    """Feature 1: giving way to the right is the rule for a tie; a clear predicted miss keeps its side."""
+    on_right = [nb(n=100.0, e=30.0)]  # head-on courses 30 m apart: it passes on our right
+    safe = compute(own(), on_right, NORTH, SAFE).command
+    rule_only = compute(own(), on_right, NORTH, dataclasses.replace(SAFE, tie_break_coop_turn_m_s=0.0)).command
+    assert safe.ve_m_s < -0.5  # steps left, widening the miss
+    assert rule_only.ve_m_s > 0.5  # the right-hand rule alone steps right, across its track
+    tie = compute(own(), [nb(n=100.0, e=1.0)], NORTH, SAFE).command
+    assert tie.ve_m_s > 0.5  # a bearing that hardly turns is a tie: to the right
+
+
+def test_both_apfd_vehicles_pick_the_same_side_of_a_crossing():
+    """The side comes from the pair's relative motion, the same for both (mirror-image pushes)."""
+    a, b = own(n=0.0, e=0.0, vn=10.0, ve=0.0), own(n=60.0, e=70.0, vn=-5.0, ve=-8.0)
+    as_nb = lambda o, sid: nb(sid=sid, n=o.north_m, e=o.east_m, vn=o.vn_m_s, ve=o.ve_m_s)
+    out_a = compute(a, [as_nb(b, 2)], Target(300.0, 0.0, -10.0), SAFE, own_id=1)
+    out_b = compute(b, [as_nb(a, 1)], Target(-200.0, -300.0, -10.0), SAFE, own_id=2)
+    side_a, side_b = out_a.memory.sides[0][1], out_b.memory.sides[0][1]
+    assert side_a == side_b != 0
+    rep_a, rep_b = out_a.diagnostics.neighbors[0].repulsion, out_b.diagnostics.neighbors[0].repulsion
+    # Each is the other's turned by 180 deg (up to the magnitude): the pair turns one way about itself.
+    cross = rep_a[0] * rep_b[1] - rep_a[1] * rep_b[0]
+    assert abs(cross) < 1e-6 * math.hypot(*rep_a) * math.hypot(*rep_b)
+    assert rep_a[0] * rep_b[0] + rep_a[1] * rep_b[1] < 0.0
+
+
+def test_a_stand_off_or_a_collision_course_keeps_the_side_chosen_before():
+    first = compute(own(), [nb(n=80.0, e=30.0, vn=-10.0)], NORTH, SAFE, 0.0)
+    assert first.memory.sides[0][1] == -1  # passing on our right: keep it there
+    stopped = compute(own(vn=0.3), [nb(n=30.0, e=20.0, vn=-0.3)], NORTH, SAFE, 9.0, first.memory)
+    assert stopped.memory.sides[0][1] == -1  # no relative motion: nothing to go by but what was chosen
+    # 60 m ahead, drifting 1 m/s across: that may be a velocity error (a delayed beacon).
+    drifting = [nb(n=60.0, e=0.0, vn=5.0, ve=1.0)]
+    assert compute(own(), drifting, NORTH, SAFE, 0.0).memory.sides[0][1] == 1  # a tie: the right
+    keen = dataclasses.replace(SAFE, tie_break_coop_turn_m_s=0.5)
+    assert compute(own(), drifting, NORTH, keen, 0.0).memory.sides[0][1] == -1  # read as a miss on our left
+
+
 def test_non_cooperative_vehicle_is_passed_on_the_side_away_from_its_track():
     p = only(tie_break=True)
     right_of_us = compute(own(), [nb(n=100.0, e=10.0, kind="noncoop")], NORTH, p).command
@@ -304,6 +342,15 @@ def test_regression_non_avoiding_overtaker_from_behind_keeps_separation():
     assert not rep.loss_of_separation and not rep.deadlock, rep.min_separation_m
     hole = _fly_suite("overtake_noncoop", "apf.evade_noncoop=false")
     assert hole.loss_of_separation  # without feature 7 the hole is still there
+
+
+def test_regression_offset_head_on_is_passed_right_side_to_right_side():
+    """Issue 15 (Monte Carlo e401, e2955): 36 m apart, each with the other on its right (was 14.3 m)."""
+    rep = _fly_suite("offset_head_on")
+    assert not rep.loss_of_separation and not rep.deadlock, rep.min_separation_m
+    assert rep.min_separation_m > 30.0
+    hole = _fly_suite("offset_head_on", "apf.tie_break_coop_turn_m_s=0")
+    assert hole.loss_of_separation  # giving way to the right crosses the other's track
 
 
 def test_regression_destinations_closer_than_ds_both_land_one_after_the_other():

@@ -52,6 +52,7 @@ class ApfParams:
     tie_break_front_deg: float = 90.0  # a neighbour within this bearing of our course is "ahead"
     tie_break_miss_m: float = 2.0  # predicted miss below this is a tie: give way to the right
     tie_break_hold_s: float = 5.0  # hysteresis: a chosen side is kept at least this long
+    tie_break_coop_turn_m_s: float = 0.0  # 1. an apfd vehicle whose bearing turns this fast (m/s across) is passed on that side (0 = off)
     closing_gate: bool = False  # 2. gate on max(neighbour speed, closing speed)
     gate_hold_s: float = 0.0  # 2. once gated in, stay gated in this long (0 = off)
     gate_fade_m: float = 0.0  # 4. repulsion fades in over this depth past the gate's edge (0 = off)
@@ -421,11 +422,15 @@ def _tie_break(direction: tuple[float, float], to_target: tuple[float, float], n
     (and a crowd circulates one way instead of jamming). A vehicle that will not move out
     of the way is passed on the side where the closest point of approach already lies
     (``rel`` + relative velocity x time to CPA), so we never step into its path; a
-    predicted miss under ``tie_break_miss_m`` is a tie, passed to the right. Two apfd vehicles compute
-    the same CPA from the same two GPS positions, so their choices would agree; but the
-    plain right-hand rule resolves crossings between cooperative vehicles better (measured
-    in docs/controller.md), so the CPA side is used only for vehicles that do not avoid:
-    ADS-B traffic and apfd vehicles whose beacon says they are not avoiding ("noncoop").
+    predicted miss under ``tie_break_miss_m`` is a tie, passed to the right. Between apfd
+    vehicles the right is the rule for a tie only: one whose bearing clearly turns, at
+    ``tie_break_coop_turn_m_s`` or more of relative speed across the line of sight, is passed
+    on the side it is turning to (turning right there made both cross the other's track:
+    13.8-14.3 m in the Monte Carlo). That sense (relative position x relative velocity) both
+    compute alike, both factors' signs reversed, so their choices agree; the CPA side relative
+    to each one's course would not in a crossing. Below that speed across (a collision course,
+    a stand-off, or what a delayed beacon's velocity error can fake in a shallow crossing) the
+    side chosen before is kept, the right if none.
     A neighbour counts as ahead within ``tie_break_front_deg`` of our course; one behind us
     is overtaking and gets plain repulsion (the overtaken vehicle keeps its course). Once
     chosen, the side is held for ``tie_break_hold_s``, so it never flips back and forth.
@@ -442,7 +447,17 @@ def _tie_break(direction: tuple[float, float], to_target: tuple[float, float], n
             t_cpa = max(0.0, -(rel[0] * vr[0] + rel[1] * vr[1]) / vr2) if vr2 > 1e-9 else 0.0
             cpa = (rel[0] + vr[0] * t_cpa, rel[1] + vr[1] * t_cpa)  # it -> us at closest approach
             cross = course[0] * cpa[1] - course[1] * cpa[0]  # > 0: we pass with it on our left
-            if n.kind == "beacon" or math.hypot(*cpa) < params.tie_break_miss_m:
+            turn_m_s = params.tie_break_coop_turn_m_s
+            if n.kind == "beacon" and turn_m_s > 0.0:
+                # The sense the pair turns about each other: both compute it from the same two
+                # positions and velocities, both factors' signs reversed, so they agree.
+                turn = rel[0] * vr[1] - rel[1] * vr[0]  # |rel| x the relative speed across the line
+                held = sides.get(n.sender_id)
+                if abs(turn) >= turn_m_s * math.hypot(rel[0], rel[1]):
+                    want = 1 if turn < 0.0 else -1  # the side the miss already lies on
+                else:  # what velocity errors can fake: a tie, or the side chosen before
+                    want = held[0] if held is not None and held[0] != 0 else 1
+            elif n.kind == "beacon" or math.hypot(*cpa) < params.tie_break_miss_m:
                 want = 1  # cooperative, or a true tie: both give way to the right
             else:
                 want = 1 if cross > 0 else -1  # it will not move: pass on the side the CPA lies

@@ -17,6 +17,7 @@ PAPER: dict[str, Any] = {}  # ApfParams' defaults are the paper's values with fe
 SAFE: dict[str, Any] = {
     "tie_break": True,
     "tie_break_angle_deg": 45.0,
+    "tie_break_coop_turn_m_s": 1.5,
     "closing_gate": True,
     "gate_fade_m": 20.0,
     "min_radius_m": 40.0,

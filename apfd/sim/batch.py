@@ -58,6 +58,7 @@ __all__ = ["run", "run_many", "step_batch", "hypot", "SUPPORTED_FIELDS", "Unsupp
 SUPPORTED_FIELDS = frozenset({
     "preset", "v_max", "d0", "ds", "alpha", "time_to_react", "altitude_gain_1_s", "climb_max_m_s",
     "descent_max_m_s", "tie_break", "tie_break_angle_deg", "tie_break_front_deg", "tie_break_miss_m",
+    "tie_break_coop_turn_m_s",
     "tie_break_hold_s", "closing_gate", "gate_hold_s", "gate_fade_m", "min_radius_m", "predict",
     "max_predict_s", "gps_margin_m", "stale_after_s", "stale_caution_radius_m", "stale_speed_m_s",
     "accel_limit_m_s2", "vertical_margin_m", "adsb_margin_m", "adsb_time_to_react",
@@ -474,7 +475,15 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         cpa1 = re + vr1 * t_cpa
         cross = c0 * cpa1 - c1 * cpa0
         tie = (nb.kind[k] == 0) | _hypot_below(cpa0, cpa1, A["tie_break_miss_m"][ok_])
-        want = np.where(ahead, np.where(tie | (cross > 0), 1, -1), 0).astype(side.dtype)
+        want = np.where(tie | (cross > 0), 1, -1)
+        turn_m_s = A["tie_break_coop_turn_m_s"][ok_]
+        coop = (nb.kind[k] == 0) & (turn_m_s > 0.0)
+        if coop.any():  # apf._tie_break: an apfd vehicle is passed on the side its bearing turns to
+            spin = rn * vr1 - re * vr0
+            kept = np.where(has_side[k] & (side[k] != 0), side[k], 1)
+            want_c = np.where(np.abs(spin) >= turn_m_s * hypot(rn, re), np.where(spin < 0.0, 1, -1), kept)
+            want = np.where(coop, want_c, want)
+        want = np.where(ahead, want, 0).astype(side.dtype)
         held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < A["tie_break_hold_s"][ok_]))
         side[k] = np.where(held, side[k], want)
         since[k] = np.where(held, since[k], now[k])

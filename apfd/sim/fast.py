@@ -150,6 +150,7 @@ _REVIEWED_FIELDS = frozenset({
     "tie_break_miss_m", "gate_fade_m",  # fading only weakens repulsion inside the same reach
     "gate_hold_s",  # a held neighbour is in the memory's `gated`, which the cutoff always keeps
     "evade_noncoop",  # turns the repulsion of a gated-in neighbour: same neighbours matter
+    "tie_break_coop_turn_m_s",  # picks the side of a gated-in neighbour's repulsion: same neighbours matter
     "yield_radius_m",  # a neighbour within it of our target, within yield_reach_m of us: in base_m
 })
 CUTOFF_SLACK_M = 1.0  # far above float rounding; keeps every comparison on the safe side
