@@ -64,6 +64,9 @@ class ScriptedVehicle:
         self._fresh()
         self._feeder = asyncio.get_running_loop().create_task(self._feed())
 
+    def refresh_telemetry(self) -> None:
+        pass  # the test edits the telemetry in place
+
     async def request_streams(self) -> None:
         self.calls.append("request_streams")
 

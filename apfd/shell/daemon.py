@@ -63,6 +63,7 @@ EXIT_OK, EXIT_FAILED, EXIT_REFUSED = 0, 1, 2
 ZERO = VelocityCommand(0.0, 0.0, 0.0)
 STREAM_RETRY_S = 2.0  # re-request streams this often while telemetry is stale
 HOLD_RETRY_S = 1.0  # a refused BRAKE (no GPS) is asked again this often
+LINK_CHECK_S = 0.2  # the link watch looks this often
 REPLAY_MEMORY_S = 3600.0  # high-water marks of forgotten senders are kept this long
 
 
@@ -115,6 +116,10 @@ class Daemon:
         self.ticks = 0
         self.exit_code = EXIT_OK
         self._stop = asyncio.Event()
+        # The one origin of every periodic task's schedule (Schedule): with commensurate rates
+        # (10 Hz ticks, 5 Hz beacons, 5 Hz link checks) their timers fall due at the very same
+        # instants and one loop wake-up serves them all.
+        self._clock_origin_s = time.monotonic()
         self._action_task: asyncio.Task | None = None
         self._takeoff_sent = False
         self._identity_alarm: tuple | None = None  # what _check_identity last reported
@@ -378,9 +383,12 @@ class Daemon:
         tel = self.vehicle.telemetry
         was = tel.connected
         last_request_s = time.monotonic()
+        schedule = Schedule(self._clock_origin_s, LINK_CHECK_S)
         while True:
-            await asyncio.sleep(0.2)
+            await schedule.wait()
             now_s = time.monotonic()
+            schedule.skip_missed(now_s)
+            self.vehicle.refresh_telemetry()
             if tel.connected and not was:
                 log.info("link_back")
                 last_request_s = now_s
@@ -464,15 +472,13 @@ class Daemon:
         return beacon_flags(snap, self.state, self.rules, steering=steering, manoeuvring=self.last_diag_avoiding)
 
     async def _beacon_send(self) -> None:
-        period = 1.0 / self.cfg.beacon.rate_hz
+        schedule = Schedule(self._clock_origin_s, 1.0 / self.cfg.beacon.rate_hz)
         tel = self.vehicle.telemetry
-        next_s = time.monotonic()
         while True:
-            next_s += period
-            await asyncio.sleep(max(0.0, next_s - time.monotonic()))
+            await schedule.wait()
             now_s = time.monotonic()
-            if next_s < now_s - period:
-                next_s = now_s  # late (stalled loop): no burst to catch up
+            schedule.skip_missed(now_s)  # late (stalled loop): no burst to catch up
+            self.vehicle.refresh_telemetry()
             # Beacon whenever our position is worth anything, whatever the state (also
             # degraded GPS: the beacon carries the error; also yielded to the pilot).
             snap = self._snapshot(now_s)  # one reading of the telemetry per beacon
@@ -523,14 +529,13 @@ class Daemon:
 
     async def _control(self) -> None:
         period = 1.0 / self.cfg.apf.rate_hz
-        next_s = time.monotonic() + period
+        schedule = Schedule(self._clock_origin_s, period)
         while True:
-            await asyncio.sleep(max(0.0, next_s - time.monotonic()))
+            due_s = await schedule.wait()
             now_s = time.monotonic()
-            lateness = now_s - next_s
-            next_s += period
-            if lateness > period:  # skip missed ticks rather than bursting to catch up
-                next_s = now_s + period
+            lateness = now_s - due_s
+            schedule.skip_missed(now_s)  # skip missed ticks rather than bursting to catch up
+            self.vehicle.refresh_telemetry()  # what MAVSDK delivered since: this tick's telemetry
             self.ticks += 1
             if len(self.lateness_s) < 100_000:
                 self.lateness_s.append(lateness)
@@ -685,6 +690,43 @@ class Daemon:
         if self.flight_log is not None:
             out["log_fsync_failed"] = self.flight_log.sync_failures
         return out
+
+
+class Schedule:
+    """A periodic task's due times, ``origin_s + k * period_s`` on the monotonic clock.
+
+    Computed by multiplication from one origin, not by adding periods, so schedules of
+    commensurate periods share exact instants; :meth:`wait` sleeps with ``loop.call_at`` to
+    the instant itself (``asyncio.sleep`` would add its delay to a fresh reading of the
+    clock), so the loop pops all timers due at it in one turn, after one wake-up.
+    """
+
+    def __init__(self, origin_s: float, period_s: float) -> None:
+        self.origin_s, self.period_s = origin_s, period_s
+        self.k = 0
+
+    async def wait(self) -> float:
+        """Sleep until the next due time; returns it."""
+        self.k += 1
+        due_s = self.origin_s + self.k * self.period_s
+        loop = asyncio.get_running_loop()
+        woken = loop.create_future()
+        timer = loop.call_at(due_s, _resolve, woken)
+        try:
+            await woken
+        finally:
+            timer.cancel()
+        return due_s
+
+    def skip_missed(self, now_s: float) -> None:
+        """After a stall of more than a period: the next due time is the first after ``now_s``."""
+        if self.origin_s + (self.k + 1) * self.period_s < now_s:
+            self.k = int((now_s - self.origin_s) / self.period_s)
+
+
+def _resolve(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
 
 
 class _Stop(Exception):

@@ -24,7 +24,8 @@ from apfd.shell import logsetup
 
 log = logsetup.get("apfd.gcs")
 
-PUMP_S = 0.1  # how often the sender looks for due messages
+PUMP_S = 0.1  # how soon the sender looks again while texts wait for their rate limit
+IDLE_PUMP_S = 1.0  # with nothing offered, it still looks this often (a repeat's "(+N)" line)
 SEND_TIMEOUT_S = 1.0
 FLUSH_TIMEOUT_S = 1.5  # at stop: the last words get this long
 
@@ -41,11 +42,15 @@ class GcsReporter:
         self._traffic: dict[int, tuple[Beacon, float]] = {}  # sender id -> (beacon, age_s at now)
         self._traffic_s = 0.0
         self.counters = {"statustext_sent": 0, "statustext_errors": 0, "adsb_sent": 0, "adsb_errors": 0}
+        # Set when there is something to send: the sender runs in the loop turn after the
+        # tick that offered it, not on a timer of its own (one loop wake-up fewer per tick).
+        self._wake = asyncio.Event()
 
     # --- what happened (called from the daemon; never blocks, never raises) ----------------
     def say(self, message: statustext.Message) -> None:
         if self.cfg.statustext:
             self.outbox.offer(message, self.clock())
+            self._wake.set()
 
     def state_change(self, state: str, event: str) -> None:
         if state == "stopped":
@@ -73,6 +78,8 @@ class GcsReporter:
         if self.cfg.adsb_out:
             self._traffic = {b.sender_id: (b, age_s) for b, age_s in beacons}
             self._traffic_s = now_s
+            if self._traffic:
+                self._wake.set()
 
     # --- the sender task ---------------------------------------------------------------------
     async def _send(self, what: str, method: str, *args: Any) -> bool:
@@ -107,13 +114,19 @@ class GcsReporter:
 
     async def run(self) -> None:
         while True:
-            await asyncio.sleep(PUMP_S)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(IDLE_PUMP_S):
+                    await self._wake.wait()
+            self._wake.clear()
             try:
                 await self.pump()
             except asyncio.CancelledError:
                 raise
             except Exception as exc:  # the ground station's messages never take the daemon down
                 log.error("gcs_pump_failed", error=repr(exc))
+            if self.outbox.pending():  # rate-limited, or no link yet: look again soon
+                await asyncio.sleep(PUMP_S)
+                self._wake.set()
 
     async def close(self, exit_code: int) -> None:
         """The last words (``apfd: stopped``), sent within ``FLUSH_TIMEOUT_S`` if the link is up."""

@@ -1,8 +1,8 @@
 """The vehicle edge: a small ``Vehicle`` interface and its MAVSDK 4 (native binding) adapter.
 
 The daemon only talks to :class:`Vehicle`. :class:`MavsdkVehicle` keeps a latest-value
-telemetry cache fed by MAVSDK subscriptions (MAVSDK's queues are unbounded, so a slow
-consumer must never sit on them), requests stream rates (ArduPilot streams nothing until
+telemetry cache fed by MAVSDK subscriptions (on MAVSDK's thread, applied on the loop's by
+``refresh_telemetry``), requests stream rates (ArduPilot streams nothing until
 asked, and again after every reconnect), and turns flight-mode changes into a pilot
 override signal. See docs (and the team's MAVSDK note) for the ArduPilot specifics.
 """
@@ -76,6 +76,7 @@ class Vehicle(Protocol):
     telemetry: Telemetry
 
     async def connect(self, url: str, timeout_s: float) -> None: ...
+    def refresh_telemetry(self) -> None: ...  # apply what arrived (the loop calls it before reading)
     async def request_streams(self) -> None: ...
     async def arm(self, timeout_s: float) -> None: ...
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None: ...
@@ -108,9 +109,14 @@ class MavsdkVehicle:
         self._transponder = None
         self._server_utility = None
         self._mavlink_direct = None
-        self._tasks: list[asyncio.Task] = []
-        # Native setpoint calls (executor threads) and the plugin's destruction (the loop,
-        # or the watchdog thread) never overlap: a destroyed plugin is never called.
+        # (plugin, subscribe method name, handle) of every native subscription, for close().
+        self._subscriptions: list[tuple[object, str, object]] = []
+        # What MAVSDK's thread delivered and the loop has not applied yet: name -> (value, rx_s).
+        self._pending: dict[str, tuple[object, float]] = {}
+        self._pending_adsb: dict[int, tuple[object, float]] = {}
+        self._pending_lock = threading.Lock()
+        # Native setpoint calls (the loop) and the plugin's destruction (the loop, or the
+        # watchdog thread) never overlap: a destroyed plugin is never called.
         self._stream_lock = threading.Lock()
 
     # --- connection ---------------------------------------------------------------
@@ -142,69 +148,95 @@ class MavsdkVehicle:
         self._start_subscriptions()
 
     def _start_subscriptions(self) -> None:
-        t = self._telemetry_plugin
-        tel = self.telemetry
+        """Subscribe on MAVSDK's own thread; :meth:`refresh_telemetry` applies on the loop's.
+
+        The handlers run on MAVSDK's callback thread and only park the latest value and its
+        arrival time under a lock: no loop wake-up per message (MAVSDK's asyncio wrappers
+        cost one each, about 40 a second, the largest part of the idle daemon's loop).
+        Position, velocity and heading all come from GLOBAL_POSITION_INT, so only the
+        position is subscribed (its arrival time is what staleness needs); the velocity and
+        heading of the same message are read from MAVSDK's cache when it is applied.
+        """
+        plugin = self._telemetry_plugin._plugin
+        lock = self._pending_lock
         now = time.monotonic
 
-        def on_position(p) -> None:
-            tel.lat_deg, tel.lon_deg = p.latitude_deg, p.longitude_deg
-            tel.abs_alt_m, tel.rel_alt_m = p.absolute_altitude_m, p.relative_altitude_m
-            tel.position_s = now()
+        def park(name: str):
+            def handler(value, _user_data=None) -> None:
+                stamped = (value, now())
+                with lock:
+                    self._pending[name] = stamped
+            handler.__name__ = f"on_{name}"
+            return handler
 
-        def on_velocity(v) -> None:
-            tel.vel_ned_m_s = (v.north_m_s, v.east_m_s, v.down_m_s)
+        def on_adsb(a, _user_data=None) -> None:
+            stamped = (a, now())
+            with lock:
+                self._pending_adsb[int(a.icao_address)] = stamped
 
-        def on_heading(h) -> None:
-            tel.heading_deg = h.heading_deg
-
-        def on_armed(a) -> None:
-            tel.armed, tel.armed_s = bool(a), now()
-
-        def on_mode(m) -> None:
-            tel.flight_mode, tel.flight_mode_s = _enum_name(m), now()
-
-        def on_gps(g) -> None:
-            tel.gps_fix, tel.satellites = int(g.fix_type), int(g.num_satellites)
-
-        def on_raw_gps(g) -> None:
-            h = float(g.horizontal_uncertainty_m)
-            tel.gps_h_acc_m = h if math.isfinite(h) and h > 0 else math.nan
-
-        def on_in_air(a) -> None:
-            tel.in_air, tel.in_air_s = bool(a), now()
-
-        def on_health(h) -> None:
-            tel.global_position_ok = bool(h.is_global_position_ok)
-
-        def on_home(h) -> None:
-            tel.home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
-
-        def on_status(s) -> None:
-            tel.status_text = str(s.text)
-
-        def on_adsb(a) -> None:
-            if is_apfd_icao(int(a.icao_address)):  # our own neighbours, routed back by the autopilot
-                tel.adsb_own_dropped += 1
-                return
-            tel.adsb[int(a.icao_address)] = AdsbTraffic(
-                int(a.icao_address), a.latitude_deg, a.longitude_deg, a.absolute_altitude_m,
-                a.heading_deg, a.horizontal_velocity_m_s, a.vertical_velocity_m_s, now())
-
-        def on_connected(c) -> None:
-            tel.connected = bool(c)
-
-        feeds = [
-            (t.subscribe_position, on_position), (t.subscribe_velocity_ned, on_velocity),
-            (t.subscribe_heading, on_heading), (t.subscribe_armed, on_armed),
-            (t.subscribe_flight_mode, on_mode), (t.subscribe_gps_info, on_gps),
-            (t.subscribe_raw_gps, on_raw_gps),
-            (t.subscribe_in_air, on_in_air), (t.subscribe_health, on_health),
-            (t.subscribe_home, on_home), (t.subscribe_status_text, on_status),
-            (self._transponder.subscribe_transponder, on_adsb),
-            (self._system.is_connected_state, on_connected),
-        ]
+        feeds = [(plugin.subscribe_position, park("position")), (plugin.subscribe_armed, park("armed")),
+                 (plugin.subscribe_flight_mode, park("flight_mode")), (plugin.subscribe_gps_info, park("gps_info")),
+                 (plugin.subscribe_raw_gps, park("raw_gps")), (plugin.subscribe_in_air, park("in_air")),
+                 (plugin.subscribe_health, park("health")), (plugin.subscribe_home, park("home")),
+                 (plugin.subscribe_status_text, park("status_text")),
+                 (self._transponder._plugin.subscribe_transponder, on_adsb),
+                 (self._system._system.subscribe_is_connected, park("connected"))]
         for subscribe, handler in feeds:
-            self._tasks.append(asyncio.create_task(_pump(subscribe, handler), name=f"mavsdk:{handler.__name__}"))
+            try:
+                self._subscriptions.append((subscribe.__self__, subscribe.__name__, subscribe(handler)))
+            except Exception as exc:  # the others still feed the cache; the daemon holds without them
+                log.warning("subscription_failed", stream=handler.__name__, error=str(exc))
+
+    def refresh_telemetry(self) -> None:
+        """Apply what arrived since the last call to :attr:`telemetry`, on the loop's thread
+        (the daemon calls it before it reads the cache: one tick reads one consistent set)."""
+        with self._pending_lock:
+            if not self._pending and not self._pending_adsb:
+                return
+            pending, self._pending = self._pending, {}
+            adsb, self._pending_adsb = self._pending_adsb, {}
+        tel = self.telemetry
+        for name, (value, rx_s) in pending.items():
+            self._apply(tel, name, value, rx_s)
+        for icao, (a, rx_s) in adsb.items():
+            if is_apfd_icao(icao):  # our own neighbours, routed back by the autopilot
+                tel.adsb_own_dropped += 1
+                continue
+            tel.adsb[icao] = AdsbTraffic(icao, a.latitude_deg, a.longitude_deg, a.absolute_altitude_m,
+                                         a.heading_deg, a.horizontal_velocity_m_s, a.vertical_velocity_m_s, rx_s)
+
+    def _apply(self, tel: Telemetry, name: str, v, rx_s: float) -> None:
+        match name:
+            case "position":
+                tel.lat_deg, tel.lon_deg = v.latitude_deg, v.longitude_deg
+                tel.abs_alt_m, tel.rel_alt_m = v.absolute_altitude_m, v.relative_altitude_m
+                tel.position_s = rx_s
+                plugin = self._telemetry_plugin._plugin
+                try:  # the velocity and heading of the same GLOBAL_POSITION_INT, from MAVSDK's cache
+                    vel = plugin.velocity_ned()
+                    tel.vel_ned_m_s = (vel.north_m_s, vel.east_m_s, vel.down_m_s)
+                    tel.heading_deg = plugin.heading().heading_deg
+                except Exception as exc:  # a plugin being destroyed at shutdown: the old values stay
+                    log.warning("telemetry_read_failed", error=str(exc))
+            case "armed":
+                tel.armed, tel.armed_s = bool(v), rx_s
+            case "flight_mode":
+                tel.flight_mode, tel.flight_mode_s = _enum_name(v), rx_s
+            case "gps_info":
+                tel.gps_fix, tel.satellites = int(v.fix_type), int(v.num_satellites)
+            case "raw_gps":
+                h = float(v.horizontal_uncertainty_m)
+                tel.gps_h_acc_m = h if math.isfinite(h) and h > 0 else math.nan
+            case "in_air":
+                tel.in_air, tel.in_air_s = bool(v), rx_s
+            case "health":
+                tel.global_position_ok = bool(v.is_global_position_ok)
+            case "home":
+                tel.home = (v.latitude_deg, v.longitude_deg, v.absolute_altitude_m)
+            case "status_text":
+                tel.status_text = str(v.text)
+            case "connected":
+                tel.connected = bool(v)
 
     async def request_streams(self) -> None:
         """Ask for every stream we use; ArduPilot sends nothing else (again after a reboot)."""
@@ -234,6 +266,7 @@ class MavsdkVehicle:
                 await self._action.arm()
                 return
             except ActionError as exc:
+                self.refresh_telemetry()  # the STATUSTEXT that says why
                 if time.monotonic() > deadline:
                     raise VehicleError(f"arming refused for {timeout_s:g} s: {exc} "
                                        f"({self.telemetry.status_text or 'no STATUSTEXT'})") from None
@@ -245,7 +278,10 @@ class MavsdkVehicle:
         await self._action.takeoff()  # on ArduPilot this switches to GUIDED itself
         sent_s = time.monotonic()
         deadline = sent_s + timeout_s
-        while self.telemetry.rel_alt_m < 0.95 * altitude_m:
+        while True:
+            self.refresh_telemetry()
+            if not self.telemetry.rel_alt_m < 0.95 * altitude_m:
+                return
             now = time.monotonic()
             if now > deadline:
                 raise VehicleError(f"takeoff: {self.telemetry.rel_alt_m:.1f} m after {timeout_s:g} s, "
@@ -264,15 +300,10 @@ class MavsdkVehicle:
 
         # Yaw is obeyed: pass the current heading, or the vehicle turns north.
         setpoint = VelocityNedYaw(cmd.vn_m_s, cmd.ve_m_s, cmd.vd_m_s, self.telemetry.heading_deg)
-        wrapper = self._offboard
-
-        def call() -> None:
-            with self._stream_lock:
-                if wrapper is not self._offboard:
-                    return  # released meanwhile (pilot, link loss, watchdog): send nothing
-                wrapper._plugin.set_velocity_ned(setpoint)
-
-        await asyncio.get_running_loop().run_in_executor(None, call)
+        # A native call that stores the setpoint and queues one message (no ACK): made here,
+        # not in the executor, whose two thread hops cost more than the call itself.
+        with self._stream_lock:
+            self._offboard._plugin.set_velocity_ned(setpoint)
 
     def release_stream(self) -> None:
         """End MAVSDK's setpoint stream *without* a mode change (the pilot has the vehicle).
@@ -303,42 +334,29 @@ class MavsdkVehicle:
         await self._action.land()
 
     async def send_status_text(self, severity: int, text: str) -> None:
-        from mavsdk.asyncio.plugins.server_utility import StatusTextType
+        from mavsdk.plugins.server_utility import StatusTextType
 
         # StatusTextType counts up from DEBUG = 0; MAV_SEVERITY counts down from EMERGENCY = 0.
-        await self._server_utility.send_status_text(StatusTextType(7 - severity), text)
+        # Native and non-blocking (queues one message, no ACK): no executor hop.
+        self._server_utility._plugin.send_status_text(StatusTextType(7 - severity), text)
 
     async def send_mavlink(self, message: str, fields: dict) -> None:
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
         # MAVSDK sends it as itself (vehicle.mavlink_system_id, component 190), whatever ids we give.
-        await self._mavlink_direct.send_message(MavlinkMessage(message, 0, 0, 0, 0, json.dumps(fields)))
+        # Native and non-blocking, like send_status_text.
+        self._mavlink_direct._plugin.send_message(MavlinkMessage(message, 0, 0, 0, 0, json.dumps(fields)))
 
     async def close(self) -> None:
-        for task in self._tasks:
-            task.cancel()
-        for task in self._tasks:
-            with contextlib.suppress(BaseException):
-                await task
-        self._tasks.clear()
+        for plugin, subscribe_name, handle in self._subscriptions:
+            with contextlib.suppress(Exception):
+                getattr(plugin, "un" + subscribe_name)(handle)
+        self._subscriptions.clear()
         if self._mavsdk is not None:
             mav, self._mavsdk = self._mavsdk, None
             # destroy() can block if a call still waits for an ACK: bounded, off the loop.
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(asyncio.get_running_loop().run_in_executor(None, mav.destroy), 5.0)
-
-
-async def _pump(subscribe, handler) -> None:
-    """Feed one MAVSDK subscription into the cache; a failing stream is logged and retried."""
-    while True:
-        try:
-            async for value in subscribe():
-                handler(value)
-        except asyncio.CancelledError:
-            raise
-        except Exception as exc:
-            log.warning("subscription_failed", stream=handler.__name__, error=str(exc))
-        await asyncio.sleep(1.0)
 
 
 _mavsdk_log_routed = False

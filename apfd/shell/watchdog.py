@@ -56,8 +56,15 @@ class LoopWatchdog(threading.Thread):
         return True
 
     def run(self) -> None:
-        while not self._stop_event.wait(self.detector.poll_s):
+        # Sleep until the loop would be overdue, not poll_s at a time: the loop feeds us every
+        # tick, so a healthy daemon wakes this thread about once a timeout, not 20 times a
+        # second. Never longer than poll_s past the limit, as check() promises.
+        while not self._stop_event.wait(self._next_check_s()):
             self.check()
+
+    def _next_check_s(self) -> float:
+        return min(self.detector.limit_s, max(self.detector.poll_s, self.alive_s + self.detector.limit_s
+                                              - self.clock() + 1e-3))
 
     def stop(self) -> None:
         self._stop_event.set()
