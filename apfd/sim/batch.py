@@ -923,20 +923,31 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                 base, ttr, margin, pred = F.cut_m[:, veh]
                 closing = F.cut_closing[veh]
                 O = F.own_m[:, veh]
-                rr = bsp
-                rel = hypot(bvn - O[3], bve - O[4])
-                rr = np.where(closing & (rel > rr), rel, rr)
                 s_own = O[6]
-                rr = np.where(closing & (s_own > rr), s_own, rr)
-                reach = ttr * rr
-                reach = np.where(reach < base, base, reach)
-                reach = reach + (margin + pred * bsp)
                 dn = bn - O[0]
                 de = be - O[1]
+                d2 = dn * dn + de * de
+
+                def far(rel, m=slice(None)):  # fast._Cutoff.reach_m, elementwise; non-increasing in rel
+                    b_sp, cl = bsp[m], closing[m]
+                    rr = np.where(cl & (rel > b_sp), rel, b_sp)
+                    rr = np.where(cl & (s_own[m] > rr), s_own[m], rr)
+                    reach = ttr[m] * rr
+                    reach = np.where(reach < base[m], base[m], reach)
+                    reach = reach + (margin[m] + pred[m] * b_sp)
+                    return d2[m] >= reach * reach
+
+                # |v_j - v_own| (math.hypot) only where sqrt(x*x + y*y), 1e-9 either side, leaves it open
+                rvn, rve = bvn - O[3], bve - O[4]
+                rel = np.sqrt(rvn * rvn + rve * rve)
+                is_far = far(rel * (1.0 + 1e-9))
+                near = np.flatnonzero(~is_far)
+                maybe = near[far(rel[near] * (1.0 - 1e-9), near)]
+                if len(maybe):
+                    is_far[maybe] = far(hypot(rvn[maybe], rve[maybe]), maybe)
                 mem_keep = F.has_side.ravel()[flat] | (F.gated_at.ravel()[flat] > -np.inf)
                 any_mem = (F.has_side[rows].any(axis=1) | (F.gated_at[rows] > -np.inf).any(axis=1))[ri]
-                far = dn * dn + de * de >= reach * reach
-                keep = ~(cut_enabled & far & ~(any_mem & mem_keep))
+                keep = ~(cut_enabled & is_far & ~(any_mem & mem_keep))
             n_cut = len(keep) - int(np.count_nonzero(keep))
             if n_cut:
                 cnt_v["neighbors_cut"] += np.bincount(veh[~keep], minlength=V)
