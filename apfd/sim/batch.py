@@ -161,14 +161,13 @@ def _hypot_above(x: np.ndarray, y: np.ndarray, bound) -> tuple[np.ndarray, np.nd
     The exact hypot is only computed where ``x*x + y*y`` (within a few ulps of the square)
     does not settle the comparison by a wide margin: most vectors are well inside their limit."""
     q = x * x + y * y
-    bound = np.broadcast_to(bound, q.shape)
     maybe = np.flatnonzero(~(q <= bound * bound * (1.0 - 1e-9)))
     norm = np.ones(q.shape)
     above = np.zeros(q.shape, dtype=bool)
     if len(maybe):
         h = hypot(x[maybe], y[maybe])
         norm[maybe] = h
-        above[maybe] = ~(h <= bound[maybe])
+        above[maybe] = ~(h <= (bound[maybe] if np.ndim(bound) else bound))
     return above, norm
 
 
@@ -717,10 +716,11 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
     if not scenarios:
         return []
     limits = max_time_s if isinstance(max_time_s, list) else [max_time_s] * len(scenarios)
-    # Runs of one size together: a group is as wide as the largest run in the batch.
+    # Runs of about one size together (a group is as wide as the largest run in the batch):
+    # widths 2, 4, 8, ... so that rare sizes still fill a batch, at most half of it padding.
     by_size: dict[int, list[int]] = defaultdict(list)
     for i, s in enumerate(scenarios):
-        by_size[len(s.vehicles)].append(i)
+        by_size[1 << max(1, (len(s.vehicles) - 1).bit_length())].append(i)
     out: list[RunResult | None] = [None] * len(scenarios)
     with np.errstate(all="ignore"):  # masked-out lanes divide by zero; np.where drops them
         for idx in by_size.values():
@@ -739,7 +739,8 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
 
 
 MIN_BATCH_RUNS = 16  # fewer runs of one size than this: the fast engine flies them (same tracks)
-HAND_OFF_RUNS = 4  # at most this many runs left (and under 2 % of the batch): the fast engine finishes them
+HAND_OFF_RUNS = 4  # at most this many runs left: the fast engine finishes them
+HAND_OFF_TAIL = 2.0  # ... or under 2 % of the batch, this many times the median run's length
 HAND_OFF_AFTER_S = 30.0  # ... once the batch has flown this long (short batches end by themselves)
 
 
@@ -789,13 +790,12 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         cnt_v["beacons_sent"][senders] += 1
         # every (sender, receiver) of the same group, in the scalar engine's order
         rcv = (g * size)[:, None] + np.arange(size)[None, :]
-        s_ = np.broadcast_to(senders[:, None], rcv.shape)
-        ok = F.receiver[rcv] & F.alive[rcv] & (rcv != s_)
-        dn = F.north_m[rcv] - F.north_m[s_]
-        de = F.east_m[rcv] - F.east_m[s_]
-        gg = np.broadcast_to(g[:, None], rcv.shape)
-        ok &= ~(F.cut_on[gg] & (dn * dn + de * de > F.deliver_r2[gg]))
-        s, r, gg = s_[ok], rcv[ok], gg[ok]
+        ok = F.receiver[rcv] & F.alive[rcv] & (rcv != senders[:, None])
+        dn = F.north_m[rcv] - F.north_m[senders][:, None]
+        de = F.east_m[rcv] - F.east_m[senders][:, None]
+        ok &= ~(F.cut_on[g][:, None] & (dn * dn + de * de > F.deliver_r2[g][:, None]))
+        i_s, j_r = np.nonzero(ok)  # row-major: by sender, then receiver
+        s, r, gg = senders[i_s], rcv[i_s, j_r], g[i_s]
         if not len(s):
             return
         seq = F.seq[s]
@@ -1085,10 +1085,15 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         if k >= 0 and k % fast.TRACK_STEPS == 0:
             record(t, np.flatnonzero(live), samples)
         stop = running & ((remaining == 0) | (t >= F.limit_s))
-        if (hand_off and G > HAND_OFF_RUNS and k % fast.PHYSICS_HZ == 0 and t >= HAND_OFF_AFTER_S
-                and 0 < int(running.sum()) <= max(HAND_OFF_RUNS, G // 50)):
-            handed |= running & ~stop
-            stop |= running
+        if hand_off and G > HAND_OFF_RUNS and k % fast.PHYSICS_HZ == 0 and t >= HAND_OFF_AFTER_S:
+            n_run = int(running.sum())
+            ended = end_t[~running]
+            # Few left, or a few far beyond the typical run (deadlocks flying to their limit):
+            # a step costs about the same however few runs it carries.
+            if 0 < n_run and (n_run <= HAND_OFF_RUNS or (n_run <= G // 50 and len(ended)
+                                                         and t >= HAND_OFF_TAIL * float(np.median(ended)))):
+                handed |= running & ~stop
+                stop |= running
         if stop.any():
             end_t[stop] = t
             running &= ~stop
