@@ -47,10 +47,12 @@ def test_batch_part_compares_the_engines(tmp_path: Path) -> None:
     b = res["parts"]["batch"]
     row = b["swarm"][0]
     assert row["vehicles"] == 16 and row["real_time_factor_cpu"] == pytest.approx(row["sim_time_s"] / row["cpu_time_s"])
-    e = b["encounters"]
-    assert e["same_min_separation"] is True  # both engines flew the same encounters alike
-    assert e["speedup"] == pytest.approx((e["fast_cpu_s"] / (e["fast_sim_s_per_encounter"] * e["fast_encounters"]))
-                                         / (e["batch_cpu_s"] / (e["batch_sim_s_per_encounter"] * e["batch_encounters"])))
+    assert [e["subset"] for e in b["encounters"]] == ["two vehicles", "the model's mix"]
+    for e in b["encounters"]:
+        assert e["same_tracks"] is True  # both engines flew the same encounters alike, bit for bit
+        assert e["speedup"] == pytest.approx(
+            (e["fast_cpu_s"] / (e["fast_sim_s_per_encounter"] * e["fast_encounters"]))
+            / (e["batch_cpu_s"] / (e["batch_sim_s_per_encounter"] * e["batch_encounters"])))
     assert any(t["target"].startswith("(5c)") for t in res["targets"])
     assert "5b. Batch engine" in md and "5c. Batch engine" in md
 

@@ -51,39 +51,58 @@ def swarm(sizes: tuple[int, ...] = (16, 64, 256, 1000), limits: dict[int, float]
     return rows
 
 
-def encounters(n_fast: int = 12, n_batch: int = 1000, seed: int = 99,
-               progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+def _same_run(a, b) -> bool:
+    """Bit for bit: every sample of every track, the landing times and the run's length."""
+    fields = ("t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "airborne", "wp_reached")
+    return (a.sim_time_s == b.sim_time_s and a.tracks.keys() == b.tracks.keys()
+            and all(getattr(a.tracks[v], f) == getattr(b.tracks[v], f) for v in a.tracks for f in fields)
+            and all(a.tracks[v].t_landed_s == b.tracks[v].t_landed_s for v in a.tracks))
+
+
+def _compare(label: str, scens: list, seeds: list, n_fast: int,
+             progress: Callable[[str], None]) -> dict[str, Any]:
+    """All of ``scens`` by one ``run_many``; every k-th of them (the same mix) one by one on the fast engine."""
+    pick = list(range(0, len(scens), max(1, len(scens) // n_fast)))[:n_fast]
+    ref, cpu_f, _ = _timed(lambda: [fast.run(scens[i], seeds[i]) for i in pick])
+    got, cpu_b, wall_b = _timed(lambda: batch.run_many(scens, seeds))
+    same = all(_same_run(r, got[i]) for r, i in zip(ref, pick))
+    sim_fast = sum(r.sim_time_s for r in ref)
+    sim_batch = sum(r.sim_time_s for r in got)
+    out = {"subset": label, "fast_encounters": len(pick), "batch_encounters": len(scens),
+           "fast_cpu_s": cpu_f, "batch_cpu_s": cpu_b, "batch_wall_s": wall_b,
+           "fast_cpu_ms_per_encounter": cpu_f / len(pick) * 1e3, "batch_cpu_ms_per_encounter": cpu_b / len(scens) * 1e3,
+           "fast_sim_s_per_encounter": sim_fast / len(pick), "batch_sim_s_per_encounter": sim_batch / len(scens),
+           "vehicles_per_encounter": sum(len(s.vehicles) for s in scens) / len(scens),
+           "flown_by_fast": sum(1 for r in got if r.info.get("flown_by") == "fast"),
+           "same_tracks": same}
+    # Per simulated second, so that a sample with a few more long runs compares fairly.
+    out["speedup"] = (cpu_f / sim_fast) / (cpu_b / sim_batch)
+    progress(f"  encounters, {label}: fast {out['fast_cpu_ms_per_encounter']:.1f} ms CPU each ({len(pick)}), "
+             f"batch of {len(scens)} {out['batch_cpu_ms_per_encounter']:.1f} ms: {out['speedup']:.1f}x, "
+             f"{'the same tracks' if same else 'TRACKS DIFFER'}")
+    return out
+
+
+def encounters(n: int = 2000, n_fast: int = 60, seed: int = 99,
+               progress: Callable[[str], None] = lambda s: None) -> list[dict[str, Any]]:
+    """The model's two-vehicle encounters (the issue's target), then all of them (its mix of sizes)."""
     from apfd.mc import model as mc_model
     from apfd.mc.runner import flown
     from apfd.mc.sampling import encounter
 
     m = mc_model.load(MC_MODEL)
-    encs = [encounter(m, seed, i) for i in range(n_batch)]
+    encs = [encounter(m, seed, i) for i in range(n)]
     scens = [flown(e.scenario, "safe") for e in encs]
     seeds = [e.seed for e in encs]
-    ref, cpu_f, wall_f = _timed(lambda: [fast.run(s, sd) for s, sd in zip(scens[:n_fast], seeds[:n_fast])])
-    got, cpu_b, wall_b = _timed(lambda: batch.run_many(scens, seeds))
-    same = all(metrics.evaluate(a, None, s.separation_m).min_separation_m
-               == metrics.evaluate(b, None, s.separation_m).min_separation_m
-               for a, b, s in zip(ref, got, scens))
-    sim_fast = sum(r.sim_time_s for r in ref)
-    sim_batch = sum(r.sim_time_s for r in got)
-    out = {"model": str(MC_MODEL.relative_to(REPO)), "preset": "safe", "fast_encounters": n_fast,
-           "batch_encounters": n_batch, "fast_cpu_s": cpu_f, "batch_cpu_s": cpu_b, "batch_wall_s": wall_b,
-           "fast_cpu_ms_per_encounter": cpu_f / n_fast * 1e3, "batch_cpu_ms_per_encounter": cpu_b / n_batch * 1e3,
-           "fast_sim_s_per_encounter": sim_fast / n_fast, "batch_sim_s_per_encounter": sim_batch / n_batch,
-           "same_min_separation": same}
-    # Per simulated second, so that encounters of different lengths compare fairly.
-    out["speedup"] = (cpu_f / sim_fast) / (cpu_b / sim_batch)
-    progress(f"  encounters: fast {out['fast_cpu_ms_per_encounter']:.1f} ms CPU each, batch of {n_batch} "
-             f"{out['batch_cpu_ms_per_encounter']:.1f} ms: {out['speedup']:.1f}x")
-    return out
+    two = [i for i, s in enumerate(scens) if len(s.vehicles) == 2]
+    return [_compare("two vehicles", [scens[i] for i in two], [seeds[i] for i in two], n_fast, progress),
+            _compare("the model's mix", scens, seeds, n_fast, progress)]
 
 
 def measure(quick: bool = False, progress: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
     if quick:
         return {"swarm": swarm((16,), {16: 20.0}, progress),
-                "encounters": encounters(2, 8, progress=progress)}
+                "encounters": encounters(48, 4, progress=progress)}
     # 256: as the fast engine's part (200 s covers the crowd at the centre); 1000: the circle is
     # 6.4 km across, 200 s is the approach only (the vehicles meet after about 640 s).
     return {"swarm": swarm((16, 64, 256, 1000), {256: 200.0, 1000: 200.0}, progress),
@@ -98,12 +117,18 @@ def targets(p: dict[str, Any]) -> list[tuple[str, str, str, bool | None]]:
             out.append((f"(5b) batch engine, {n} vehicles", f">= {want:g}x real time on one core",
                         f"{r['real_time_factor_cpu']:.1f}x per CPU second ({r['real_time_factor']:.1f}x wall)",
                         r["real_time_factor_cpu"] >= want))
-    e = p.get("encounters")
-    if e:
-        out.append(("(5c) batch engine, Monte Carlo encounters", ">= 10x the fast engine",
+    for e in _encounter_rows(p):
+        two = e["subset"] == "two vehicles"
+        out.append((f"(5c) batch engine, Monte Carlo encounters ({e['subset']})",
+                    ">= 10x the fast engine" if two else "(the safety case's runs)",
                     f"{e['speedup']:.1f}x ({e['batch_cpu_ms_per_encounter']:.1f} vs "
-                    f"{e['fast_cpu_ms_per_encounter']:.1f} ms CPU per encounter)", e["speedup"] >= 10.0))
+                    f"{e['fast_cpu_ms_per_encounter']:.1f} ms CPU per encounter)", e["speedup"] >= 10.0 if two else None))
     return out
+
+
+def _encounter_rows(p: dict[str, Any]) -> list[dict[str, Any]]:
+    e = p.get("encounters") or []
+    return [dict(e, subset="the model's mix", same_tracks=e.get("same_min_separation"))] if isinstance(e, dict) else e
 
 
 def tables(p: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
@@ -115,16 +140,17 @@ def tables(p: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
     out = [("5b. Batch engine, circle swap (preset safe)",
             ["vehicles", "radius m", "simulated s", "CPU s", "wall s", "sim s / CPU s", "sim s / wall s",
              "neighbours / tick", "min sep m", "note"], rows)]
-    e = p.get("encounters")
-    if e:
-        out.append(("5c. Batch engine, Monte Carlo encounters (two vehicles, preset safe)",
-                    ["engine", "encounters", "CPU s", "ms CPU per encounter", "simulated s per encounter",
-                     "speed-up per simulated s", "same closest approach"],
-                    [["fast (one by one)", str(e["fast_encounters"]), f"{e['fast_cpu_s']:.1f}",
-                      f"{e['fast_cpu_ms_per_encounter']:.1f}", f"{e['fast_sim_s_per_encounter']:.0f}", "1x", "-"],
-                     ["batch (run_many)", str(e["batch_encounters"]), f"{e['batch_cpu_s']:.1f}",
-                      f"{e['batch_cpu_ms_per_encounter']:.1f}", f"{e['batch_sim_s_per_encounter']:.0f}",
-                      f"{e['speedup']:.1f}x", "yes" if e["same_min_separation"] else "NO"]]))
+    rows = []
+    for e in _encounter_rows(p):
+        rows += [[e["subset"], "fast (one by one)", str(e["fast_encounters"]), f"{e['fast_cpu_s']:.1f}",
+                  f"{e['fast_cpu_ms_per_encounter']:.1f}", f"{e['fast_sim_s_per_encounter']:.0f}", "1x", "-"],
+                 [e["subset"], "batch (run_many)", str(e["batch_encounters"]), f"{e['batch_cpu_s']:.1f}",
+                  f"{e['batch_cpu_ms_per_encounter']:.1f}", f"{e['batch_sim_s_per_encounter']:.0f}",
+                  f"{e['speedup']:.1f}x", "yes" if e["same_tracks"] else "NO"]]
+    if rows:
+        out.append(("5c. Batch engine, Monte Carlo encounters (preset safe)",
+                    ["encounters", "engine", "runs", "CPU s", "ms CPU per encounter", "simulated s per encounter",
+                     "speed-up per simulated s", "same tracks, bit for bit"], rows))
     return out
 
 
@@ -133,9 +159,12 @@ NOTES = {
            "for bit (tests/test_batch_engine.py). 'Sim s / CPU s' divides by this process's CPU time: what",
            "one core gives the engine, whatever else the shared machine runs; 'sim s / wall s' is what it",
            "got. The targets are one core's, so they are judged on CPU time; the wall figure is beside it."],
-    "5c": ["Encounters of the Monte Carlo's model flown with the safe preset: the first ones one by one",
-           "on the fast engine, all of them at once by `batch.run_many` (one group of arrays per",
-           "encounter). 'Same closest approach': the runs both engines flew agree exactly."],
+    "5c": ["Encounters of the Monte Carlo's model (configs/mc/default.yaml) flown with the safe preset:",
+           "all of them at once by `batch.run_many` (one group of arrays per encounter, groups of",
+           "widths 2, 4, 8; the few runs left far beyond the median handed to the fast engine), and",
+           "every k-th of the same ones (the same mix) one by one on the fast engine, both by CPU time",
+           "of this process. The speed-up is per simulated second (a sample with a long run more or less",
+           "compares fairly). 'Same tracks': every sample of every run both engines flew is identical."],
 }
 
 
@@ -146,9 +175,9 @@ def bounds(p: dict[str, Any]) -> list[str]:
         out.append(f"(5b) 1000 vehicles: the figure covers the first {big['sim_time_s']:.0f} s, the approach to the "
                    f"centre of a {big['radius_m']:.0f} m circle ({big['neighbors_per_tick']:.1f} neighbours per tick), "
                    f"not the crowd where all meet (after about {big['radius_m'] / 10:.0f} s).")
-    e = p.get("encounters")
+    e = next((x for x in _encounter_rows(p) if x["subset"] == "two vehicles"), None)
     if e and e["speedup"] < 10:
-        out.append(f"(5c) encounters: {e['speedup']:.1f}x. A batch pays a fixed number of numpy calls per physics "
+        out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. A batch pays a fixed number of numpy calls per physics "
                    f"step for as long as its longest run flies, and the model's encounters differ in length (a "
                    f"median of about 80 s, a tail to the time limit) and in size (2 to 8 vehicles), so most steps "
                    f"carry few runs; identical two-vehicle head-ons in batches of 4000 ran at about 10x. Exact "
