@@ -236,3 +236,38 @@ def test_stragglers_are_handed_to_the_fast_engine():
     assert alone[0].info.get("flown_by") == "fast"
     for seed, (s, r) in enumerate(zip(runs, got)):
         assert_tracks_close(f"run {seed}", fast.run(s, seed), r)
+
+
+@pytest.mark.slow
+def test_monte_carlo_rows_are_the_fast_engines(monkeypatch):
+    """run_batch on the batch engine gives the fast engine's rows (timing fields aside), with
+    every run flown by the batch engine (no hand-off), stored references and resumed presets
+    included."""
+    from apfd.mc import model as mc_model, runner, store
+
+    monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
+    monkeypatch.setattr(batch, "HAND_OFF_RUNS", 0)
+    monkeypatch.setattr(batch, "HAND_OFF_TAIL", math.inf)
+    m = mc_model.load(REPO / "configs/mc/default.yaml")
+    presets = ("off", "paper", "safe")
+    jobs = [(i, presets, None) for i in range(10)]
+    fast_rows = runner.run_batch(m, 7, jobs, "fast")
+    ref = {r["i"]: r["ref_times_s"] for r in fast_rows if r["preset"] == "off"}
+    jobs += [(i, ("safe",), ref[i]) for i in range(3)]  # a resume: safe alone, against the stored off run
+    fast_rows += runner.run_batch(m, 7, jobs[10:], "fast")
+    flown_by = []
+    real = batch.run_many
+
+    def spy(*args, **kwargs):
+        out = real(*args, **kwargs)
+        flown_by.extend(r.info.get("flown_by", "batch") for r in out)
+        return out
+
+    monkeypatch.setattr(batch, "run_many", spy)
+    batch_rows = runner.run_batch(m, 7, jobs, "batch")
+    assert set(flown_by) == {"batch"} and len(flown_by) == 10 * 3 + 3
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k not in store.TIMING_FIELDS} for r in rows]
+
+    assert strip(batch_rows) == strip(fast_rows)

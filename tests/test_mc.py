@@ -344,3 +344,17 @@ def test_safety_case_renders_a_run(tmp_path):
     bad = subprocess.run([sys.executable, str(REPO / "tools/safety_case"), "--results", str(tmp_path / "none"),
                           "--no-run", "--docs", str(docs)], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert bad.returncode == 2 and "no encounter has a row for every preset" in bad.stderr
+
+
+def test_engine_batch_gives_the_same_rows(tmp_path):
+    """apfd-mc --engine batch: the rows of --engine fast (timing fields aside); a bad engine exits 2.
+    The plumbing only: this few runs run_many hands to the fast engine (test_batch_engine's
+    test_monte_carlo_rows_are_the_fast_engines checks the rows of runs the batch engine flies)."""
+    mp = write_model(tmp_path, short_model())
+    assert run_cli(tmp_path, mp, 3, out="fast") == 0
+    assert run_cli(tmp_path, mp, 3, "--engine", "batch", out="batch") == 0
+    assert store.canonical_rows(tmp_path / "batch" / store.RESULTS) == \
+        store.canonical_rows(tmp_path / "fast" / store.RESULTS)
+    with pytest.raises(SystemExit) as exc:
+        run_cli(tmp_path, mp, 1, "--engine", "turbo", out="bad")
+    assert exc.value.code == 2

@@ -2,9 +2,12 @@
 
     apfd-mc MODEL --encounters N [--seed S] [--presets off,paper,safe]
             [--workers K | --scheduler ADDRESS] [--out DIR] [--json FILE] [--resume]
+            [--engine fast|batch]
 
 Every encounter is flown with every preset on the fast engine, paired (the same encounter,
-the same engine seed); ``off`` is no avoidance and the reference for excess times. Rows go
+the same engine seed); ``--engine batch`` flies each task's runs at once on the batch engine
+(apfd/sim/batch.py: the fast engine's tracks bit for bit, so the same rows but for the
+timing fields, for less CPU); ``off`` is no avoidance and the reference for excess times. Rows go
 to ``DIR/results.jsonl`` as batches complete (``DIR/run.json`` says what was run); a killed
 or interrupted run continues with ``--resume``, which flies only the missing rows. The
 summary (``--json FILE``) is computed from the file. ``--workers 0`` runs in this process,
@@ -40,6 +43,8 @@ CONNECT_TIMEOUT_S = 10.0  # reaching a scheduler
 WORKERS_TIMEOUT_S = 15.0  # a reached scheduler must have a worker by then
 TASK_TARGET_S = 4.0  # of CPU per task: Dask's per-task cost (tens of ms at most, rows included) stays < 1 %
 RUN_COST_S = 0.05  # CPU of one encounter-run on this machine (tools/bench --only mc), for sizing batches only
+BATCH_ENGINE_TASK = 1000  # encounters per task on the batch engine (its cost per run falls with the batch's size)
+ENGINES = ("fast", "batch")
 DEFAULT_PRESETS = (OFF, "paper", "safe")
 
 
@@ -65,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the results in DIR (fly only missing rows)")
     p.add_argument("--batch", type=int, metavar="B", help="encounters per Dask task (default: about 4 CPU-seconds of work)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--engine", choices=ENGINES, default="fast",
+                   help="fast: one run after another (default); batch: each task's runs at once on the batch "
+                        "engine (the same rows, less CPU)")
     return p
 
 
@@ -86,11 +94,13 @@ def plan_batches(jobs: Iterable, batch: int) -> Iterator[list]:
         yield chunk
 
 
-def _batch_size(requested: int | None, n_jobs: int, runs_per_job: float, workers: int) -> int:
+def _batch_size(requested: int | None, n_jobs: int, runs_per_job: float, workers: int, engine: str = "fast") -> int:
     if requested is not None:
         return requested
     by_time = max(1, round(TASK_TARGET_S / (RUN_COST_S * runs_per_job)))
     by_balance = max(1, n_jobs // (4 * max(1, workers)))  # several tasks per worker: the ends finish together
+    if engine == "batch":
+        return max(1, min(BATCH_ENGINE_TASK, -(-n_jobs // max(1, workers))))
     return max(1, min(by_time, by_balance))
 
 
@@ -146,9 +156,9 @@ def _hms(s: float) -> str:
 # --------------------------------------------------------------------------------------
 # Executors: in this process, or on Dask
 
-def _serial(model, seed: int, batches: Iterable[list]) -> Iterator[list[dict]]:
+def _serial(model, seed: int, batches: Iterable[list], engine: str) -> Iterator[list[dict]]:
     for b in batches:
-        yield run_batch(model, seed, b)
+        yield run_batch(model, seed, b, engine)
 
 
 class _Dask:
@@ -187,20 +197,20 @@ class _Dask:
             self.client = Client(self.cluster)
         self.n_workers = len(self.client.scheduler_info()["workers"])
 
-    def run(self, model, seed: int, batches: Iterable[list]) -> Iterator[list[dict]]:
+    def run(self, model, seed: int, batches: Iterable[list], engine: str) -> Iterator[list[dict]]:
         from dask.distributed import as_completed
         window = 2 * self.n_workers + 2  # in flight: no worker waits for the next task; memory bounded
         pending = iter(batches)
         futures = as_completed()
         for b in [next(pending, None) for _ in range(window)]:
             if b is not None:
-                futures.add(self.client.submit(run_batch, model, seed, b, pure=False, retries=3))
+                futures.add(self.client.submit(run_batch, model, seed, b, engine, pure=False, retries=3))
         for fut in futures:
             rows = fut.result()
             fut.release()
             nxt = next(pending, None)
             if nxt is not None:
-                futures.add(self.client.submit(run_batch, model, seed, nxt, pure=False, retries=3))
+                futures.add(self.client.submit(run_batch, model, seed, nxt, engine, pure=False, retries=3))
             yield rows
 
     def close(self) -> None:
@@ -270,7 +280,7 @@ def _main(args: argparse.Namespace) -> int:
             executor = _Dask(args.workers, args.scheduler)
             n_workers = executor.n_workers
         t_ready = time.monotonic()  # the cluster is up: from here on the encounters are flown
-        batch = _batch_size(args.batch, n_jobs, runs / n_jobs if n_jobs else 1.0, n_workers)
+        batch = _batch_size(args.batch, n_jobs, runs / n_jobs if n_jobs else 1.0, n_workers, args.engine)
         batches = plan_batches(jobs(), batch)
         n_batches = -(-n_jobs // batch)
         where = (f"scheduler {args.scheduler}" if args.scheduler else
@@ -278,7 +288,8 @@ def _main(args: argparse.Namespace) -> int:
         log(f"apfd-mc: {n_jobs} encounters to fly ({skipped} already in {out / RESULTS}) x "
             f"{','.join(presets)}; {n_batches} tasks of {batch} on {n_workers} worker(s) ({where})")
         bar = Progress(n_jobs, presets, args.quiet)
-        stream = _serial(model, args.seed, batches) if executor is None else executor.run(model, args.seed, batches)
+        stream = (_serial(model, args.seed, batches, args.engine) if executor is None
+                  else executor.run(model, args.seed, batches, args.engine))
         for rows in stream:
             rf.append(rows)
             busy_s += sum(r["wall_s"] for r in rows)
@@ -299,7 +310,7 @@ def _main(args: argparse.Namespace) -> int:
     store.append_run_record(out, {
         "started_utc": started, "ended_utc": _utc_now(), "status": "interrupted" if interrupted else "complete",
         "presets": presets, "encounters": args.encounters, "to_fly": n_jobs, "flown_rows": rf.rows_written,
-        "workers": n_workers, "scheduler": args.scheduler, "wall_s": round(wall, 2),
+        "workers": n_workers, "scheduler": args.scheduler, "engine": args.engine, "wall_s": round(wall, 2),
         "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2), "run_cpu_s": round(cpu_s, 2),
         "apfd_commit": _commit(),
         "load_average": list(os.getloadavg())})
@@ -310,7 +321,7 @@ def _main(args: argparse.Namespace) -> int:
     summary = stats.summarise(out / RESULTS, presets)
     summary["run"] = {
         "model": str(args.model), "seed": args.seed, "presets": presets, "encounters_requested": args.encounters,
-        "flown_now": n_jobs, "runs_now": runs, "workers": n_workers, "wall_s": round(wall, 2),
+        "flown_now": n_jobs, "runs_now": runs, "workers": n_workers, "engine": args.engine, "wall_s": round(wall, 2),
         "startup_s": round(wall - flying, 2), "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2),
         "encounter_runs_per_s": round(runs / flying, 3) if flying > 0 else None,
         "run_cpu_s": round(cpu_s, 2),

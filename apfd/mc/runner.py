@@ -99,30 +99,82 @@ def run_encounter(model: EncounterModel, seed: int, index: int, presets: Sequenc
     if ref_times is None or OFF in presets:
         t0, c0 = time.perf_counter(), time.thread_time()
         off = fast.run(flown(scen, OFF), enc.seed)
-        wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
-        ref_times = [[vid, _r(None if tr.hover else tr.total_time_s)] for vid, tr in sorted(off.tracks.items())]
-        if OFF in presets:
-            rep = metrics.evaluate(off, off, scen.separation_m)
-            rows.append({**_row(enc, OFF, rep, off, wall, cpu), "ref_times_s": ref_times})
-    ref = _reference(ref_times)
-    times = [t for vid, t in ref_times if not scen.vehicle(vid).hover]
-    limit = None
-    if times and all(x is not None for x in times):  # what the deadlock verdict needs, as apfd-sim gives it
-        limit = metrics.DEADLOCK_FACTOR * max(times) + 10.0 + max(v.start_delay_s for v in scen.vehicles)
+        ref_times = _off_rows(enc, off, presets, time.perf_counter() - t0, time.thread_time() - c0, rows)
+    limit = _time_limit_s(scen, ref_times)
     for preset in presets:
         if preset == OFF:
             continue
         t0, c0 = time.perf_counter(), time.thread_time()
         res = fast.run(flown(scen, preset), enc.seed, max_time_s=limit)
-        rep = metrics.evaluate(res, ref, scen.separation_m)
+        rep = metrics.evaluate(res, _reference(ref_times), scen.separation_m)
         rows.append(_row(enc, preset, rep, res, time.perf_counter() - t0, time.thread_time() - c0))
     return rows
 
 
-def run_batch(model: EncounterModel, seed: int, jobs: Sequence[tuple[int, tuple[str, ...], RefTimes | None]]
-              ) -> list[dict]:
+def _off_rows(enc: Encounter, off: RunResult, presets: Sequence[str], wall_s: float, cpu_s: float,
+              rows: list[dict[str, Any]]) -> RefTimes:
+    """The off run's reference times, and its row appended to ``rows`` if ``off`` is asked for."""
+    ref_times = [[vid, _r(None if tr.hover else tr.total_time_s)] for vid, tr in sorted(off.tracks.items())]
+    if OFF in presets:
+        rep = metrics.evaluate(off, off, enc.scenario.separation_m)
+        rows.append({**_row(enc, OFF, rep, off, wall_s, cpu_s), "ref_times_s": ref_times})
+    return ref_times
+
+
+def _time_limit_s(scen: Scenario, ref_times: RefTimes) -> float | None:
+    """What the deadlock verdict needs, as apfd-sim gives it (None: the engine's own limit)."""
+    times = [t for vid, t in ref_times if not scen.vehicle(vid).hover]
+    if times and all(x is not None for x in times):
+        return metrics.DEADLOCK_FACTOR * max(times) + 10.0 + max(v.start_delay_s for v in scen.vehicles)
+    return None
+
+
+def _run_batch_engine(model: EncounterModel, seed: int, jobs: Sequence[tuple[int, tuple[str, ...], RefTimes | None]]
+                      ) -> list[dict]:
+    """run_batch on the batch engine: every off run of the jobs at once, then every other run at
+    once, by :func:`apfd.sim.batch.run_many` (the fast engine's tracks bit for bit, so the same
+    rows but for the timing fields, which share out the whole batch's time evenly)."""
+    from apfd.sim import batch
+
+    encs = [encounter(model, seed, i) for i, _, _ in jobs]
+    need_off = [k for k, (_, presets, ref) in enumerate(jobs) if ref is None or OFF in presets]
+
+    def fly(runs: list[tuple[int, str]], limits: list[float | None]) -> tuple[list[RunResult], float, float]:
+        t0, c0 = time.perf_counter(), time.thread_time()
+        res = batch.run_many([flown(encs[k].scenario, p) for k, p in runs], [encs[k].seed for k, _ in runs],
+                             max_time_s=limits)
+        n = max(1, len(runs))
+        return res, (time.perf_counter() - t0) / n, (time.thread_time() - c0) / n
+
+    offs, off_wall, off_cpu = fly([(k, OFF) for k in need_off], [None] * len(need_off))
+    off_rows: dict[int, list[dict]] = {}
+    refs = [ref for _, _, ref in jobs]
+    for k, off in zip(need_off, offs):
+        off_rows[k] = []
+        refs[k] = _off_rows(encs[k], off, jobs[k][1], off_wall, off_cpu, off_rows[k])
+    runs = [(k, p) for k, (_, presets, _) in enumerate(jobs) for p in presets if p != OFF]
+    limits = [_time_limit_s(encs[k].scenario, refs[k]) for k, _ in runs]
+    results, wall, cpu = fly(runs, limits)
+    flown_rows: dict[tuple[int, str], dict] = {}
+    for (k, p), res in zip(runs, results):
+        rep = metrics.evaluate(res, _reference(refs[k]), encs[k].scenario.separation_m)
+        flown_rows[(k, p)] = _row(encs[k], p, rep, res, wall, cpu)
+    out: list[dict] = []
+    for k, (_, presets, _) in enumerate(jobs):  # run_encounter's order: off first, then the presets
+        out.extend(off_rows.get(k, []))
+        out.extend(flown_rows[(k, p)] for p in presets if p != OFF)
+    return out
+
+
+def run_batch(model: EncounterModel, seed: int, jobs: Sequence[tuple[int, tuple[str, ...], RefTimes | None]],
+              engine: str = "fast") -> list[dict]:
     """One Dask task: ``jobs`` are (encounter index, presets still to fly, its off run's
-    ref_times_s or None); returns their rows in order."""
+    ref_times_s or None); returns their rows in order. ``engine``: ``fast`` (one run after
+    another) or ``batch`` (all of them at once, the same rows)."""
+    if engine == "batch":
+        return _run_batch_engine(model, seed, jobs)
+    if engine != "fast":
+        raise ValueError(f"engine {engine!r}: expected 'fast' or 'batch'")
     out: list[dict] = []
     for i, presets, ref_times in jobs:
         out.extend(run_encounter(model, seed, i, presets, ref_times))
