@@ -471,7 +471,10 @@ NOTES: dict[str, list[str]] = {
           "beside it). 'Workers busy': run time inside the workers over workers x wall time. 'All CPU'",
           "counts apfd-mc and its worker processes (start-up and shutdown included): runs per CPU-second",
           "with 2 workers over 1 is the scaling free cores would give; 'in the engine' is the share of it",
-          "spent flying encounters, the rest is Dask, cluster start-up and the rows' round trips."],
+          "spent flying encounters, the rest is Dask, cluster start-up and the rows' round trips.",
+          "The batch-engine row is one task of `apfd-mc --engine batch` in this process (every off run",
+          "at once, then every other run at once); its rows of the encounters the serial row flew are",
+          "compared with those, timing fields aside."],
 }
 
 AIRTIME_NOTES = [
