@@ -360,8 +360,9 @@ class LogConfig:
     max_bytes: int = opt(50_000_000, Range(1, 1 << 40, "bytes per file"))
     keep_files: int = opt(20, Range(1, 100_000))
     fsync_interval_s: float = opt(1.0, positive(1.0, "s"), "a number in (0, 1] (s)")
-    flight_format: str = opt("jsonl", lambda v: v in ("jsonl", "msgpack"),
-                             "one of jsonl, msgpack (compact, 7x cheaper per tick record; apfd-replay reads both)")
+    flight_format: str = opt("msgpack", lambda v: v in ("jsonl", "msgpack"),
+                             "one of msgpack (the default: compact, several times cheaper per tick record than "
+                             "JSON), jsonl (JSON lines, for jq); apfd-replay reads both")
 
 
 @dataclass(frozen=True)

@@ -50,8 +50,7 @@ class RunningDaemon:
     _out: Any = None
 
     def records(self) -> list[dict]:
-        files = sorted(self.log_dir.glob("*.jsonl"))
-        return [r for f in files for r in flightlog.read(f)]
+        return flightlog.read_dir(self.log_dir)
 
     def states(self) -> list[str]:
         return [r["state"] for r in self.records() if r.get("kind") == "state"]

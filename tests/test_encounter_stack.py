@@ -31,7 +31,7 @@ def test_two_daemons_see_each_other_repel_and_land(tmp_path):
     assert all(t.completed for t in result.tracks.values()), [t.t_landed_s for t in result.tracks.values()]
     assert report.min_separation_m > 15.0
     for vid in (0, 1):
-        logs = sorted((tmp_path / "avoid" / f"flightlogs-{vid}").glob("*.jsonl"))
+        logs = flightlog.log_files(tmp_path / "avoid" / f"flightlogs-{vid}")
         ticks = [r for p in logs for r in flightlog.read(p) if r["kind"] == "tick" and r["state"] == "avoiding"]
         heard = [t for t in ticks if any(n["sender_id"] == 1 - vid for n in t["neighbors"])]
         repelled = [t for t in ticks if any(n["gated_in"] and abs(n["repulsion"][0]) > 0.5

@@ -179,7 +179,7 @@ def test_flood_of_spoofed_beacons_during_a_head_on(tmp_path):
     t0, t1 = box["flood_wall"]
     per_vehicle = {}
     for vid in (0, 1):
-        recs = [r for p in sorted((tmp_path / "avoid" / f"flightlogs-{vid}").glob("*.jsonl")) for r in flightlog.read(p)]
+        recs = flightlog.read_dir(tmp_path / "avoid" / f"flightlogs-{vid}")
         start = next(r for r in recs if r["kind"] == "start")
         to_wall = start["wall_time_s"] - start["t_s"]
         late = [r["lateness_s"] for r in recs if r["kind"] == "tick" and t0 <= r["t_s"] + to_wall <= t1]

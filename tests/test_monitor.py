@@ -25,6 +25,7 @@ from daemon_harness import HOME, running_daemon
 from apfd.core import beacon as bc
 from apfd.core.beacon import Status
 from apfd.core.geo import GeoOrigin
+from apfd.shell import flightlog
 from apfd.monitor.picture import picture
 from apfd.monitor.swarm import Recorder, SwarmMonitor
 from apfd.replay import tlog
@@ -232,7 +233,7 @@ def two_daemons(tmp_path_factory) -> TwoDaemons:
         assert mon.wait(15) == 0
         summary = mon.stderr.read()
     return TwoDaemons(doc, summary, math.hypot(n2 - n1, e2 - e1), record,
-                      {1: sorted(d1.log_dir.glob("*.jsonl")), 2: sorted(d2.log_dir.glob("*.jsonl"))})
+                      {1: flightlog.log_files(d1.log_dir), 2: flightlog.log_files(d2.log_dir)})
 
 
 @pytest.mark.slow
@@ -265,7 +266,6 @@ def test_real_flight_log_exports_to_a_tlog_with_the_same_separations(two_daemons
     """apfd-replay LOG --export tlog on a real daemon's log (the flight above): read back, the
     vehicle and the neighbour it reported give the separations its ticks recorded."""
     from apfd.replay import export, flights
-    from apfd.shell import flightlog
 
     logs = two_daemons.flight_logs[1]
     (run,) = flights.group_logs(logs)

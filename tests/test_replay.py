@@ -43,9 +43,24 @@ def stack_logs(tmp_path_factory) -> list[Path]:
     out = tmp_path_factory.mktemp("stack")
     res = stack.run_scenario(sc, 0, out_dir=out, with_reference=False, start_delay_s=25)
     assert res.info["failed_daemons"] == {}, res.info
-    logs = sorted(out.glob("avoid/flightlogs-*/*.jsonl"))
-    assert len(logs) == 2, logs
+    logs = [p for d in sorted(out.glob("avoid/flightlogs-*")) for p in flightlog.log_files(d)]
+    assert len(logs) == 2 and all(p.suffix == ".msgpack" for p in logs), logs  # the daemon's default
     return logs
+
+
+@pytest.fixture(scope="module")
+def stack_jsonl(stack_logs, tmp_path_factory) -> list[Path]:
+    """The same flights as JSON lines (``apfd-replay --export jsonl``, the encoding of logs
+    from before msgpack became the default), for the tests that edit a log line by line."""
+    from apfd.replay import export
+
+    out = tmp_path_factory.mktemp("jsonl")
+    paths = []
+    for log in stack_logs:
+        (run,) = flights.group_logs([log])
+        (res,) = export.export([run], "jsonl", str(out / log.with_suffix(".jsonl").name))
+        paths.append(res.path)
+    return paths
 
 
 def _run(argv: list[str], capsys) -> tuple[int, str, str]:
@@ -120,8 +135,8 @@ def _ticks_of(path: Path) -> list[int]:
 
 
 @pytest.mark.slow
-def test_altered_recorded_command_is_reported_at_its_tick(stack_logs, tmp_path, capsys):
-    src = stack_logs[0]
+def test_altered_recorded_command_is_reported_at_its_tick(stack_jsonl, tmp_path, capsys):
+    src = stack_jsonl[0]
     lines = src.read_text().splitlines(keepends=True)
     tick_lines = _ticks_of(src)
     k = len(tick_lines) // 2  # a tick in the middle of the flight
@@ -148,10 +163,10 @@ def test_altered_recorded_command_is_reported_at_its_tick(stack_logs, tmp_path, 
 
 
 @pytest.mark.slow
-def test_altered_recorded_memory_breaks_the_chain(stack_logs, tmp_path):
+def test_altered_recorded_memory_breaks_the_chain(stack_jsonl, tmp_path):
     # The paper preset never reads last_command, so the output stays the same; the chain
     # check still sees a memory that the previous tick did not produce.
-    src = stack_logs[0]
+    src = stack_jsonl[0]
     lines = src.read_text().splitlines(keepends=True)
     tick_lines = _ticks_of(src)
     k = next(i for i in range(1, len(tick_lines)) if json.loads(lines[tick_lines[i]])["state"] == "avoiding"
@@ -168,8 +183,8 @@ def test_altered_recorded_memory_breaks_the_chain(stack_logs, tmp_path):
 
 
 @pytest.mark.slow
-def test_torn_last_line_replays(stack_logs, tmp_path):
-    src = stack_logs[1]
+def test_torn_last_line_replays(stack_jsonl, tmp_path):
+    src = stack_jsonl[1]
     data = src.read_bytes()
     body = data[: data.rstrip(b"\n").rfind(b"\n") + 1]  # drop the stop record
     last_tick = body[: body.rstrip(b"\n").rfind(b"\n") + 1]  # and the last tick ...
@@ -184,8 +199,8 @@ def test_torn_last_line_replays(stack_logs, tmp_path):
 
 
 @pytest.mark.slow
-def test_rotated_parts_are_one_run(stack_logs, tmp_path, capsys):
-    src = stack_logs[0]
+def test_rotated_parts_are_one_run(stack_jsonl, tmp_path, capsys):
+    src = stack_jsonl[0]
     lines = src.read_text().splitlines(keepends=True)
     stem = src.name[: -len(".jsonl")]
     cut1, cut2 = len(lines) // 3, 2 * len(lines) // 3

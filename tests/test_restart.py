@@ -19,7 +19,7 @@ FAST = {"mission": {"altitude_m": 5}}
 
 
 def run_files(d) -> set[Path]:
-    return set(d.log_dir.glob("*.jsonl"))
+    return set(flightlog.log_files(d.log_dir))
 
 
 def read_run(files: set[Path]) -> list[dict]:
@@ -115,7 +115,7 @@ def test_log_rotation_and_file_cap_follow_the_config(tmp_path):
     cfg = {"mission": {"takeoff": False}, "log": {"max_bytes": 20000, "keep_files": 3}}
     with running_daemon(tmp_path, cfg) as d:
         d.wait_state("ready", 30)
-        d.wait_for(lambda: any(".3." in f.name or ".4." in f.name for f in run_files(d)), 20, "rotations")
+        d.wait_for(lambda: any(".3." in f.name or ".4." in f.name for f in run_files(d)), 30, "rotations")
         time.sleep(1.0)
     files = run_files(d)
     assert len(files) <= 3

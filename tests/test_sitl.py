@@ -115,7 +115,7 @@ def sitl_daemon(tmp: Path, instance: int, beacon_port: int) -> Iterator[subproce
 
 
 def _records(tmp: Path) -> list[dict]:
-    return [r for f in sorted((tmp / "logs").glob("*.jsonl")) for r in flightlog.read(f)]
+    return flightlog.read_dir(tmp / "logs")
 
 
 def _states(tmp: Path) -> list[str]:

@@ -37,7 +37,7 @@ def test_combined_faults_keep_separation_with_the_safe_preset(tmp_path, geometry
     report = metrics.evaluate(result, None, 15.0)
     counters = {}
     for vid in (0, 1):
-        recs = [r for p in sorted((tmp_path / "avoid" / f"flightlogs-{vid}").glob("*.jsonl")) for r in flightlog.read(p)]
+        recs = flightlog.read_dir(tmp_path / "avoid" / f"flightlogs-{vid}")
         counters[vid] = next(r for r in recs if r["kind"] == "stop")["counters"]
     report_metric(f"faults_{geometry}", {
         "min_separation_m": report.min_separation_m,

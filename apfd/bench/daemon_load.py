@@ -51,24 +51,15 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 
 
 
 class _LogTail:
-    """Reads whole new lines of the daemon's flight log as they are written."""
+    """The states the daemon's flight log has recorded so far (either encoding; re-read in
+    full at each poll, which only runs during the take-off)."""
 
     def __init__(self, directory: Path) -> None:
         self.dir = directory
-        self.offsets: dict[Path, int] = {}
         self.states: list[str] = []
 
     def poll(self) -> None:
-        for path in sorted(self.dir.glob("*.jsonl")):
-            off = self.offsets.get(path, 0)
-            with open(path, "rb") as f:
-                f.seek(off)
-                data = f.read()
-            end = data.rfind(b"\n") + 1
-            self.offsets[path] = off + end
-            for line in data[:end].splitlines():
-                if b'"kind":"state"' in line:
-                    self.states.append(json.loads(line)["state"])
+        self.states = [r["state"] for r in flightlog.read_dir(self.dir) if r.get("kind") == "state"]
 
 
 def _start_fakeap(mav_port: int, log_path: Path, profile_to: Path | None = None) -> tuple[subprocess.Popen, dict]:
@@ -124,7 +115,7 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
     key_file.chmod(0o600)
     mav_port, beacon_port = free_udp_port(), free_udp_port()
     log_dir = out_dir / "flightlogs"
-    for old in log_dir.glob("*.jsonl"):
+    for old in flightlog.log_files(log_dir):
         old.unlink()
     cfg = {
         "vehicle": {"id": 1, "connection": f"udpin://127.0.0.1:{mav_port}", "connect_timeout_s": 30},
@@ -191,7 +182,7 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
             senders[name] = _sender_summary(p)
         exit_code = _stop(daemon, timeout_s=20.0)
         _stop(ap)
-    records = [r for f in sorted(log_dir.glob("*.jsonl")) for r in flightlog.read(f)]
+    records = flightlog.read_dir(log_dir)
     ticks = [r for r in records if r.get("kind") == "tick"]
     stop = next((r for r in reversed(records) if r.get("kind") == "stop"), {})
     for ph in phases:

@@ -200,7 +200,7 @@ def _stack_trial(n: int, out_dir: Path, progress: Callable[[str], None], leg_m: 
     finally:
         sampler.stop()
     rep = metrics.evaluate(res, None, scen.separation_m)
-    logs = {vid: sorted((trial_dir / "avoid" / f"flightlogs-{vid}").glob("*.jsonl")) for vid in res.tracks}
+    logs = {vid: flightlog.log_files(trial_dir / "avoid" / f"flightlogs-{vid}") for vid in res.tracks}
     pooled, per, scheduled = _tick_lateness(logs)
     stalls = sampler.stalls.pop("intervals", [])
     attributed = procstat.attribute_to_stalls(scheduled, stalls, TICK_PERIOD_S)

@@ -149,11 +149,12 @@ def daemon_tick_work(sizes: tuple[int, ...] = (10, 100), preset: str = "safe", b
             c3 = time.perf_counter()
             rec = {"kind": "tick", **tick.input_record(inp), "out": tick.output_record(out), "state": "avoiding",
                    "sent": True, "lateness_s": 0.001, "mode": "OFFBOARD", "geo": [39.0, -0.3, 40.0]}
+            c3b = time.perf_counter()
             line = json.dumps(rec, separators=(",", ":"), allow_nan=True)
             c4 = time.perf_counter()
             frame = flightlog.encode_msgpack(rec, pack)  # the other encoding, timed apart
             c5 = time.perf_counter()
-            mp_parts["record_msgpack"] += c5 - c4
+            mp_parts["record_msgpack"] += (c3b - c3) + (c5 - c4)  # the same dicts, packed instead
             state["bytes_msgpack"] = len(frame)
             parts["table"] += c1 - c0
             parts["to_ned"] += c2 - c1

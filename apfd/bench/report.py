@@ -121,11 +121,12 @@ def targets(parts: dict[str, Any]) -> list[dict]:
     tw = (c or {}).get("tick_work", {}).get("rows", [])
     r = _row(tw, neighbors=100)
     if r:
-        add("(4b) per-tick work, 100 neighbours (JSON record)", "< 1 % of the period",
-            f"{r['median_us']:.0f} us ({r['tick_share']:.2%})", r["tick_share"] < 0.01)
         if "median_us_msgpack" in r:
-            add("(4b) per-tick work, 100 neighbours (msgpack record)", "< 1 % of the period",
+            add("(4b) per-tick work, 100 neighbours (msgpack record, the default)", "< 1 % of the period",
                 f"{r['median_us_msgpack']:.0f} us ({r['tick_share_msgpack']:.2%})", r["tick_share_msgpack"] < 0.01)
+        # The JSON record is an option now (log.flight_format: jsonl): its figure, not a target.
+        add("(4b) per-tick work, 100 neighbours (JSON record, log.flight_format: jsonl)", "(for comparison)",
+            f"{r['median_us']:.0f} us ({r['tick_share']:.2%})", None)
     d = parts.get("daemon")
     if d:
         for ph in d["phases"]:
@@ -198,8 +199,8 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
         tw = c.get("tick_work")
         if tw:
             out.append(("1b. The daemon's whole tick work besides MAVSDK (safe preset)",
-                        ["neighbours", "median us", "share of tick", "table", "WGS84->NED", "tick.step",
-                         "log record", "record bytes", "with msgpack record: us", "share of tick", "bytes"],
+                        ["neighbours", "JSON record: us", "share of tick", "table", "WGS84->NED", "tick.step",
+                         "log record", "record bytes", "msgpack record (default): us", "share of tick", "bytes"],
                         [[str(r["neighbors"]), f"{r['median_us']:.0f}", _pct(r["tick_share"], 2),
                           *(_pct(r["parts_share"][k], 0) for k in ("table", "to_ned", "step", "record")),
                           str(r["record_bytes"]),
@@ -410,11 +411,12 @@ NOTES: dict[str, list[str]] = {
           "counts the neighbours that repel (eq. 2); the rest cost a distance and a gate test."],
     "1b": ["What the daemon's control task does every tick apart from MAVSDK calls: expire and",
            "snapshot the neighbour table, convert every neighbour from WGS84 to the local NED frame,",
-           "run tick.step, and build and serialise the flight-log record (every input and output,",
-           "json.dumps). The record dominates: it is written for every tick, with every neighbour",
-           "twice (input and diagnostics). The last three columns: the same ticks with the record",
-           "encoded as MessagePack instead (`log.flight_format: msgpack`, the same values, NaN and",
-           "every float bit for bit; `apfd-replay --export jsonl` gives the JSON back)."],
+           "run tick.step, and build and serialise the flight-log record (every input and output).",
+           "The first columns encode the record as JSON (`log.flight_format: jsonl`, json.dumps: a",
+           "float's repr is most of it, and every neighbour is in the record twice, input and",
+           "diagnostics); the last three as MessagePack, the daemon's default (the same dicts",
+           "packed: the same values, NaN and every float bit for bit; `apfd-replay --export jsonl`",
+           "gives the JSON back)."],
     "2": ["Encode includes the range checks and HMAC-SHA256 (keyed state precomputed, copied per",
           "packet); decode verifies the tag before reading values. The receive path is",
           "BeaconReceiver.handle: decode, verify, replay check, neighbour table. 'Spoofed' packets",

@@ -1,18 +1,20 @@
 """The flight log: one file per run, every tick's inputs and outputs, every state change.
 
-Two encodings of the same records (``log.flight_format``): ``jsonl`` (``*.jsonl``, one JSON
-object per line, the default) and ``msgpack`` (``*.msgpack``: each record a MessagePack map
-behind a 4-byte little-endian length; floats stay float64, NaN and infinities included, so
-replay is bit-exact from either). MessagePack costs a seventh of ``json.dumps`` for a tick
-record with 100 neighbours (docs/performance.md, 1b); ``apfd-replay --export jsonl`` turns
-either into JSON lines for people and jq.
+Two encodings of the same records (``log.flight_format``): ``msgpack`` (``*.msgpack``, the
+daemon's default: each record a MessagePack map behind a 4-byte little-endian length; floats
+stay float64, NaN and infinities included) and ``jsonl`` (``*.jsonl``, one JSON object per
+line, the default before; older logs are JSON lines). Replay is bit-exact from either.
+Packing a tick record with 100 neighbours costs a sixth to an eighth of ``json.dumps``, whose
+float reprs are most of the daemon's per-tick work (docs/performance.md, 1b); ``apfd-replay
+--export jsonl`` turns either into JSON lines for people and jq. Readers find the files of a
+directory, either encoding, with :func:`log_files`.
 
 Each record is one line, written and flushed to the kernel as a whole (a SIGKILL loses
 nothing written); a background thread fsyncs the file at least every ``fsync_interval_s``
 while there is unsynced data, so a power cut loses at most that much and leaves at worst
 one torn last line, which :func:`read` skips. The fsync runs off the event loop: on an SD
 card it can take tens of milliseconds, which the control tick must not wait for. Files
-rotate at ``max_bytes`` and only the newest ``keep_files`` ``*.jsonl`` files in the
+rotate at ``max_bytes`` and only the newest ``keep_files`` flight-log files in the
 directory are kept (older flights' too), so the SD card never fills.
 """
 
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import struct
 import threading
 import time
@@ -32,6 +35,22 @@ ENCODINGS = {"jsonl": ".jsonl", "msgpack": ".msgpack"}  # encoding -> file suffi
 SUFFIXES = tuple(ENCODINGS.values())
 _LEN = struct.Struct("<I")
 MAX_RECORD_BYTES = 64 << 20  # a length beyond this is garbage, not a record
+_FILE_RE = re.compile(r"^(?P<stem>.+?)(?:\.(?P<part>\d+))?(?:\.jsonl|\.msgpack)$")  # STEM[.PART].SUFFIX
+
+
+def log_files(directory: str | Path) -> list[Path]:
+    """Every flight-log file in ``directory``, of either encoding, in the order they were
+    written: by run (the stem: vehicle id, start time, pid), then by rotation part."""
+    def order(path: Path) -> tuple[str, int]:
+        m = _FILE_RE.match(path.name)
+        return (m["stem"], int(m["part"] or 0)) if m else (path.name, 0)
+
+    return sorted((p for sfx in SUFFIXES for p in Path(directory).glob(f"*{sfx}")), key=order)
+
+
+def read_dir(directory: str | Path) -> list[dict[str, Any]]:
+    """Every record of every flight log in ``directory`` (see :func:`log_files`)."""
+    return [rec for path in log_files(directory) for rec in read(path)]
 
 
 def _packer():

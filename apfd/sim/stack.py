@@ -243,7 +243,7 @@ def _collect(plan: StackPlan, procs: list[subprocess.Popen], paths: dict, start_
         start_time_unix_s=start_time,
         exit_codes={vid: d.returncode for vid, d in zip(paths, daemons)},
         logs={vid: p["log"] for vid, p in paths.items()},
-        flight_logs={vid: sorted(p["flightlogs"].glob("*.jsonl")) for vid, p in paths.items()},
+        flight_logs={vid: flightlog.log_files(p["flightlogs"]) for vid, p in paths.items()},
     )
 
 
