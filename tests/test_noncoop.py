@@ -117,3 +117,15 @@ def test_mc_failures_with_a_slow_non_avoiding_vehicle_keep_separation(encounter)
     rep = evaluate_pair(scen, *run_pair(scen, e["seed"]))
     assert e["min_sep_m"] < scen.separation_m  # it was a loss of separation
     assert rep.min_separation_m >= scen.separation_m
+
+
+def test_a_faster_intruder_is_escaped_across_its_track_not_fled_from():
+    # Inside the guard's radius a vehicle coming faster than we can back off: fleeing
+    # straight away is a stern chase it wins (MC encounter 2584: 4.7 m); across its track
+    # the miss grows. Never towards it.
+    p = make_params("safe", {"v_max": 5.0})
+    me, it = own(vn=0.0), intruder(-12.0, 0.5, 9.0, 0.0)
+    cmd = compute(me, [it], NORTH, p).command
+    assert towards_m_s(cmd, me, it) <= 1e-9
+    assert abs(cmd.ve_m_s) > abs(cmd.vn_m_s)
+    assert math.hypot(cmd.vn_m_s, cmd.ve_m_s) == pytest.approx(5.0)

@@ -548,12 +548,13 @@ def _guard(command: tuple[float, float], n: NeighborState, rel: tuple[float, flo
         cn, ce = cn + (need - away) * un, ce + (need - away) * ue
         if cn * cn + ce * ce <= v_max * v_max:
             return (cn, ce)
-        a = need if need < v_max else v_max
+        if need >= v_max:  # it comes faster than we can back off: widen the miss instead
+            return _escape(command, n, rel, distance_m, v_max, True)
         tn, te = cn - need * un, ce - need * ue  # the part across the line of sight
         tnorm = math.hypot(tn, te)
-        room = math.sqrt(v_max * v_max - a * a)
+        room = math.sqrt(v_max * v_max - need * need)
         scale = room / tnorm if tnorm > room else 1.0
-        return (a * un + tn * scale, a * ue + te * scale)
+        return (need * un + tn * scale, need * ue + te * scale)
     vn, ve = cn - n.vn_m_s, ce - n.ve_m_s  # our velocity relative to it
     approach = vn * un + ve * ue
     if approach >= 0.0:
@@ -574,12 +575,43 @@ def _guard(command: tuple[float, float], n: NeighborState, rel: tuple[float, flo
     # The edge is n.v + lam * e; the speeds on it within v_max are lam in [lo, hi].
     b = n.vn_m_s * en + n.ve_m_s * ee
     disc = b * b - (n.vn_m_s * n.vn_m_s + n.ve_m_s * n.ve_m_s - v_max * v_max)
-    if disc < 0.0:  # the edge is out of reach (a much faster intruder): the nearest we can fly
-        return limit((n.vn_m_s + lam * en, n.ve_m_s + lam * ee), v_max)[0]
+    if disc < 0.0:  # the edge is out of reach (a faster intruder)
+        return _escape(command, n, rel, distance_m, v_max, False)
     root = math.sqrt(disc)
     lo, hi = -b - root, -b + root
     if hi < 0.0:
-        return limit((n.vn_m_s + lam * en, n.ve_m_s + lam * ee), v_max)[0]
+        return _escape(command, n, rel, distance_m, v_max, False)
     lam = hi if lam > hi else (lo if lam < lo else lam)
     lam = lam if lam > 0.0 else 0.0
     return (n.vn_m_s + lam * en, n.ve_m_s + lam * ee)
+
+
+ESCAPE_DIRECTIONS = 36  # feature 7: headings tried when no velocity keeps the miss (every 10 deg)
+
+
+def _escape(command: tuple[float, float], n: NeighborState, rel: tuple[float, float], distance_m: float,
+            v_max: float, never_towards: bool) -> tuple[float, float]:
+    """Feature 7, when no velocity within ``v_max`` keeps a faster intruder's miss: the
+    velocity (36 headings at full and at half speed, or stopping) that widens it most, on
+    either side, never towards it when ``never_towards``. Fleeing along the line of sight or
+    along the cone's edge only turns the encounter into a stern chase it wins (an MC vehicle
+    fled radially, 4.7 m); across its track, or stopping to let it cross ahead, is where the
+    miss grows. Ties go to the velocity nearest the command."""
+    un, ue = rel[0] / distance_m, rel[1] / distance_m
+    best, best_score, best_gap = command, -math.inf, math.inf
+    for k in range(2 * ESCAPE_DIRECTIONS + 1):  # full and half speed, and stopping
+        a = 2.0 * math.pi * (k % ESCAPE_DIRECTIONS) / ESCAPE_DIRECTIONS
+        speed_m_s = v_max if k < ESCAPE_DIRECTIONS else (v_max / 2.0 if k < 2 * ESCAPE_DIRECTIONS else 0.0)
+        cn, ce = speed_m_s * math.cos(a), speed_m_s * math.sin(a)
+        if never_towards and cn * un + ce * ue < 0.0:
+            continue
+        wn, we = cn - n.vn_m_s, ce - n.ve_m_s
+        speed = math.hypot(wn, we)
+        if speed <= COINCIDENT_M or wn * un + we * ue >= 0.0:
+            score = distance_m  # not closing: the distance now is the miss
+        else:
+            score = abs(wn * ue - we * un) * distance_m / speed  # the miss, either side: any way out
+        gap = (cn - command[0]) ** 2 + (ce - command[1]) ** 2
+        if score > best_score + 1e-9 or (abs(score - best_score) <= 1e-9 and gap < best_gap):
+            best, best_score, best_gap = (cn, ce), score, gap
+    return best
