@@ -403,6 +403,9 @@ def assert_safe_command(params: ApfParams, own: OwnState, nb: NeighborState, tar
         slide = 1 - math.cos(math.radians(angle)) if params.tie_break else 0.0
         if params.evade_noncoop and nb.kind != "beacon":
             slide = 0.0  # feature 7's guard: no closing at all on a vehicle that does not avoid
+        gap = horizontal - params.gps_margin_m
+        if nb.kind == "beacon" and gap < params.coop_guard_m:
+            slide = 0.0  # feature 1's guard: no closing on an apfd vehicle close in
         assert towards <= params.v_max * slide + 1e-6 * params.v_max, (towards, term)
 
 
@@ -433,12 +436,16 @@ def test_property_arbitrary_overrides_are_refused_or_command_safely(keys, preset
 
 # Each range or rule above exists because the controller misbehaves without it: the
 # parameters flown unchecked give an unsafe command, and the model refuses them.
+# Feature 1's close-in guard (coop_guard_m) would rescue three of them: shown with it off.
 UNSAFE_CORNERS = {  # overrides of safe; the neighbour (north, down), its age; the target; the key refused
     "stale_speed_negative": ({"stale_speed_m_s": -5.0}, (14.0, 0.0), 1.5, None, "stale_speed_m_s"),  # reversed
-    "alpha_above_1_over_ds": ({"alpha": 1.0}, (14.0, 0.0), 0.0, 1000.0, "apf.overrides.alpha"),  # eq. 3 too weak
-    "fade_inside_ds": ({"gps_margin_m": 0.0, "min_radius_m": 16.0}, (14.0, 0.0), 0.0, 1000.0, "min_radius_m"),
+    "alpha_above_1_over_ds": ({"alpha": 1.0, "coop_guard_m": 0.0}, (14.0, 0.0), 0.0, 1000.0,
+                              "apf.overrides.alpha"),  # eq. 3 too weak
+    "fade_inside_ds": ({"gps_margin_m": 0.0, "min_radius_m": 16.0, "coop_guard_m": 0.0}, (14.0, 0.0), 0.0, 1000.0,
+                       "min_radius_m"),
     "vertical_margin_below_ds": ({"vertical_margin_m": 5.0}, (10.0, -6.0), 0.0, 1000.0, "vertical_margin_m"),
-    "tie_break_90_deg": ({"tie_break_angle_deg": 90.0}, (14.0, 0.0), 0.0, 1000.0, "tie_break_angle_deg"),
+    "tie_break_90_deg": ({"tie_break_angle_deg": 90.0, "coop_guard_m": 0.0}, (14.0, 0.0), 0.0, 1000.0,
+                         "tie_break_angle_deg"),
 }
 
 

@@ -92,6 +92,28 @@ def test_a_stand_off_or_a_collision_course_keeps_the_side_chosen_before():
     assert compute(own(), drifting, NORTH, keen, 0.0).memory.sides[0][1] == -1  # read as a miss on our left
 
 
+def test_close_in_the_command_does_not_close_on_an_apfd_vehicle():
+    """Feature 1's guard: within coop_guard_m the part of the command towards it is removed."""
+    # An attraction towards a neighbour 20 m off to our left-front; a second neighbour's
+    # repulsion clipped together with its own: the sum still closes on it without the guard.
+    me = own(vn=0.0)
+    near = nb(sid=2, n=14.0, e=-14.0, vn=0.0, ve=0.0)
+    far = nb(sid=3, n=-25.0, e=25.0, vn=0.0, ve=0.0)
+    target = Target(100.0, -100.0, -10.0)
+    to_near = (14.0 / math.hypot(14.0, 14.0), -14.0 / math.hypot(14.0, 14.0))
+    closing = lambda c: c.vn_m_s * to_near[0] + c.ve_m_s * to_near[1]
+    off = compute(me, [near, far], target, dataclasses.replace(SAFE, coop_guard_m=0.0, accel_limit_m_s2=0.0)).command
+    on = compute(me, [near, far], target, dataclasses.replace(SAFE, accel_limit_m_s2=0.0)).command
+    assert closing(off) > 0.5
+    assert closing(on) == pytest.approx(0.0, abs=1e-9)
+    assert math.hypot(on.vn_m_s, on.ve_m_s) > 0.5  # across the line of sight it still moves
+    # Farther than coop_guard_m (distance less the GPS margin): no guard.
+    farther = nb(sid=2, n=21.0, e=-21.0, vn=0.0, ve=0.0)
+    p = dataclasses.replace(SAFE, accel_limit_m_s2=0.0)
+    assert compute(me, [farther, far], target, p).command == \
+        compute(me, [farther, far], target, dataclasses.replace(p, coop_guard_m=0.0)).command
+
+
 def test_non_cooperative_vehicle_is_passed_on_the_side_away_from_its_track():
     p = only(tie_break=True)
     right_of_us = compute(own(), [nb(n=100.0, e=10.0, kind="noncoop")], NORTH, p).command
@@ -349,8 +371,32 @@ def test_regression_offset_head_on_is_passed_right_side_to_right_side():
     rep = _fly_suite("offset_head_on")
     assert not rep.loss_of_separation and not rep.deadlock, rep.min_separation_m
     assert rep.min_separation_m > 30.0
-    hole = _fly_suite("offset_head_on", "apf.tie_break_coop_turn_m_s=0")
+    alone = _fly_suite("offset_head_on", "apf.coop_guard_m=0")
+    assert alone.min_separation_m > 30.0  # the side rule alone keeps it
+    hole = _fly_suite("offset_head_on", "apf.tie_break_coop_turn_m_s=0", "apf.coop_guard_m=0")
     assert hole.loss_of_separation  # giving way to the right crosses the other's track
+
+
+def _fly_mc(name, *overrides):
+    from pathlib import Path
+
+    from apfd.sim import scenario
+    from apfd.sim.cli import evaluate_pair, run_pair
+
+    path = Path(__file__).resolve().parents[1] / "configs/scenarios/mc" / f"{name}.yaml"
+    seed = int(path.read_text().split("--seed ")[1].split()[0])  # the header's re-run line
+    sc = scenario.load(path, overrides)
+    return evaluate_pair(sc, *run_pair(sc, seed))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,hole", [("e8632", ("apf.coop_guard_m=0",)),
+                                       ("e6358", ("apf.coop_guard_m=0", "apf.tie_break_coop_turn_m_s=0"))])
+def test_regression_mc_crowds_keep_separation(name, hole):
+    """Issue 15: two 8-vehicle cooperative crowds of the Monte Carlo (14.1 m and 6.7 m on a2d38bb)."""
+    rep = _fly_mc(name)
+    assert not rep.loss_of_separation and not rep.deadlock, rep.min_separation_m
+    assert _fly_mc(name, *hole).loss_of_separation  # without the features the hole is still there
 
 
 def test_regression_destinations_closer_than_ds_both_land_one_after_the_other():

@@ -52,6 +52,7 @@ class ApfParams:
     tie_break_front_deg: float = 90.0  # a neighbour within this bearing of our course is "ahead"
     tie_break_miss_m: float = 2.0  # predicted miss below this is a tie: give way to the right
     tie_break_hold_s: float = 5.0  # hysteresis: a chosen side is kept at least this long
+    coop_guard_m: float = 0.0  # 1. no closing on an apfd vehicle within this (distance less the GPS margin; 0 = off)
     tie_break_coop_turn_m_s: float = 0.0  # 1. an apfd vehicle whose bearing turns this fast (m/s across) is passed on that side (0 = off)
     closing_gate: bool = False  # 2. gate on max(neighbour speed, closing speed)
     gate_hold_s: float = 0.0  # 2. once gated in, stay gated in this long (0 = off)
@@ -313,8 +314,9 @@ def compute(
     caution_r, stale_after = params.stale_caution_radius_m, params.stale_after_s
     min_radius, hold_s, alpha = params.min_radius_m, params.gate_hold_s, params.alpha
     tie_break, fade_m, evade = params.tie_break, params.gate_fade_m, params.evade_noncoop
+    coop_guard_m = params.coop_guard_m
     hypot = math.hypot
-    guards: list[tuple[NeighborState, tuple[float, float], float, bool]] = []  # feature 7's velocity obstacles
+    guards: list[tuple[NeighborState, tuple[float, float], float, bool | None]] = []  # features 7 and 1 (None)
     for n in neighbors:
         sid = n.sender_id
         if vertical_m > 0.0 and abs(n.down_m - od) > vertical_m:
@@ -364,6 +366,8 @@ def compute(
             guards.append((n, rel, d_true, adsb))
         elif tie_break:
             direction = _tie_break(direction, to_target, n, own, rel, sides, now_s, params)
+        if d < coop_guard_m and n.kind == "beacon":
+            guards.append((n, rel, d_true, None))
         if reason != "gate_hold":
             gated_at[sid] = now_s
         rep = (direction[0] * magnitude, direction[1] * magnitude)
@@ -374,8 +378,11 @@ def compute(
     repulsion, repulsion_clipped = limit((rep_n, rep_e), v_max)
     total, command_clipped = limit((attraction[0] + repulsion[0], attraction[1] + repulsion[1]), v_max)
     for n, rel, d_true, adsb in guards:
-        total = _guard(total, n, rel, d_true, params.ds + (adsb_margin if adsb else gps_margin),
-                       sides.get(n.sender_id, (0, 0.0))[0], v_max)
+        if adsb is None:
+            total = _no_closing(total, rel, d_true)
+        else:
+            total = _guard(total, n, rel, d_true, params.ds + (adsb_margin if adsb else gps_margin),
+                           sides.get(n.sender_id, (0, 0.0))[0], v_max)
 
     if caution:
         total, _ = limit(total, params.stale_speed_m_s)
@@ -518,6 +525,24 @@ def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[flo
         want = 1 if right_e * course[0] - right_n * course[1] >= 0.0 else -1
     side = _side(sides, n.sender_id, want, now_s, math.inf if committed else params.tie_break_hold_s)
     return (side * right_n, side * right_e)
+
+
+def _no_closing(command: tuple[float, float], rel: tuple[float, float], distance_m: float) -> tuple[float, float]:
+    """Safe preset, feature 1: the command does not close on an apfd vehicle within ``coop_guard_m``.
+
+    Repulsion is summed with the attraction and the sum limited to ``v_max``: in a crowd the
+    repulsion of several neighbours is clipped, and an attraction towards one of them keeps
+    part of its pull (an 8-vehicle MC encounter closed at 3.8 m/s from 23 m to 14 m). Close
+    in, the part of the command towards the neighbour is removed; the other vehicle does the
+    same, so the pair stops closing whatever the sum was. Across the line of sight the
+    command is kept: the vehicles still pass each other."""
+    if distance_m <= COINCIDENT_M:
+        return command
+    un, ue = rel[0] / distance_m, rel[1] / distance_m  # from it to us
+    away = command[0] * un + command[1] * ue
+    if away >= 0.0:
+        return command
+    return (command[0] - away * un, command[1] - away * ue)
 
 
 def _guard(command: tuple[float, float], n: NeighborState, rel: tuple[float, float], distance_m: float,

@@ -58,7 +58,7 @@ __all__ = ["run", "run_many", "step_batch", "hypot", "SUPPORTED_FIELDS", "Unsupp
 SUPPORTED_FIELDS = frozenset({
     "preset", "v_max", "d0", "ds", "alpha", "time_to_react", "altitude_gain_1_s", "climb_max_m_s",
     "descent_max_m_s", "tie_break", "tie_break_angle_deg", "tie_break_front_deg", "tie_break_miss_m",
-    "tie_break_coop_turn_m_s",
+    "tie_break_coop_turn_m_s", "coop_guard_m",
     "tie_break_hold_s", "closing_gate", "gate_hold_s", "gate_fade_m", "min_radius_m", "predict",
     "max_predict_s", "gps_margin_m", "stale_after_s", "stale_caution_radius_m", "stale_speed_m_s",
     "accel_limit_m_s2", "vertical_margin_m", "adsb_margin_m", "adsb_time_to_react",
@@ -507,10 +507,15 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
 
     rep_n, rep_e, _ = _limit(rep_n, rep_e, v_max)
     tot_n, tot_e, _ = _limit(att_n + rep_n, att_e + rep_e, v_max)
-    if ev.any():  # apf._guard (safe, feature 7): per pair, in pair order (few pairs: the scalar rule itself)
+    cg = gin & (nb.kind == 0) & (d < Q["coop_guard_m"])  # apf._no_closing (safe, feature 1)
+    if ev.any() or cg.any():  # apf._guard (safe, feature 7): per pair, in pair order (few pairs: the scalar rule itself)
         radius = Q["ds"] + np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
-        for k in np.flatnonzero(ev).tolist():
+        for k in np.flatnonzero(ev | cg).tolist():
             i = int(o[k])
+            if cg[k]:
+                tot_n[i], tot_e[i] = apf._no_closing((float(tot_n[i]), float(tot_e[i])),
+                                                     (float(rel_n[k]), float(rel_e[k])), float(d_true[k]))
+                continue
             it = apf.NeighborState(0, 0.0, 0.0, 0.0, float(nvn[k]), float(nve[k]), 0.0, 0.0)
             tot_n[i], tot_e[i] = apf._guard((float(tot_n[i]), float(tot_e[i])), it,
                                             (float(rel_n[k]), float(rel_e[k])), float(d_true[k]),

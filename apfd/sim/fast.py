@@ -150,6 +150,7 @@ _REVIEWED_FIELDS = frozenset({
     "tie_break_miss_m", "gate_fade_m",  # fading only weakens repulsion inside the same reach
     "gate_hold_s",  # a held neighbour is in the memory's `gated`, which the cutoff always keeps
     "evade_noncoop",  # turns the repulsion of a gated-in neighbour: same neighbours matter
+    "coop_guard_m",  # acts on a gated-in neighbour within it: in base_m
     "tie_break_coop_turn_m_s",  # picks the side of a gated-in neighbour's repulsion: same neighbours matter
     "yield_radius_m",  # a neighbour within it of our target, within yield_reach_m of us: in base_m
 })
@@ -190,7 +191,7 @@ class _Cutoff:
         self.enabled = enabled and fields <= _REVIEWED_FIELDS
         # Feature 8 looks at neighbours within yield_radius_m of a target we are within
         # apf.yield_reach_m of.
-        self.base_m = max(params.min_radius_m, params.stale_caution_radius_m,
+        self.base_m = max(params.min_radius_m, params.stale_caution_radius_m, params.coop_guard_m,
                           params.yield_radius_m + apf.yield_reach_m(params))
         self.ttr_s = max(params.time_to_react, params.adsb_time_to_react)
         self.closing = params.closing_gate
