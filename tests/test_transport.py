@@ -14,7 +14,7 @@ async def _exchange(address: str, interface: str, n: int = 3) -> list[list[bytes
     transports = [BeaconTransport(address, port, interface) for _ in range(n)]
     try:
         for t, box in zip(transports, inboxes):
-            await t.start(box.append)
+            await t.start(lambda data, rx_s, rx_us, box=box: box.append(data))
         for i, t in enumerate(transports):
             t.send(f"beacon-{i}".encode())
         for _ in range(50):  # bounded: 1 s
@@ -33,3 +33,41 @@ async def test_every_daemon_hears_every_beacon(address, interface):
     expected = {f"beacon-{i}".encode() for i in range(3)}
     for box in inboxes:
         assert set(box) == expected  # each socket got all three, its own included
+
+
+async def test_polled_transport_reads_on_poll_with_the_kernels_arrival_times():
+    """Polled (the daemon's way): nothing is read until poll(); each datagram comes with when it
+    arrived, not when it was read; a burst of HEAVY_PER_POLL or more arms the reader until a
+    quiet poll."""
+    import time
+
+    from apfd.shell import transport as tr
+
+    port = free_udp_port()
+    rx = BeaconTransport("127.255.255.255", port, polled=True)
+    tx = BeaconTransport("127.255.255.255", port)
+    got: list[tuple[bytes, float, int]] = []
+    try:
+        await rx.start(lambda data, rx_s, rx_us: got.append((data, rx_s, rx_us)))
+        assert rx.polled and rx.stamped
+        sent_s, sent_us = time.monotonic(), time.time_ns() // 1000
+        tx.send(b"one")
+        await asyncio.sleep(0.2)
+        assert got == []  # no reader: it waits for the tick
+        rx.poll()
+        ((data, rx_s, rx_us),) = got
+        assert data == b"one"
+        assert sent_s - 0.05 <= rx_s <= sent_s + 0.1  # its arrival, not the poll 0.2 s later
+        assert sent_us - 50_000 <= rx_us <= sent_us + 100_000
+        for i in range(tr.HEAVY_PER_POLL + 10):
+            tx.send(b"x%d" % i)
+        await asyncio.sleep(0.05)
+        rx.poll()  # a burst (a flood): read on readiness from now on
+        assert rx._reading
+        await asyncio.sleep(0.05)
+        assert len(got) == 1 + tr.HEAVY_PER_POLL + 10
+        rx.poll()  # quiet again: back to polling
+        assert not rx._reading
+    finally:
+        rx.close()
+        tx.close()

@@ -64,6 +64,7 @@ ZERO = VelocityCommand(0.0, 0.0, 0.0)
 STREAM_RETRY_S = 2.0  # re-request streams this often while telemetry is stale
 HOLD_RETRY_S = 1.0  # a refused BRAKE (no GPS) is asked again this often
 LINK_CHECK_S = 0.2  # the link watch looks this often
+AFTER_TICK_S = 1e-6  # the other periodic tasks fall due just after the tick: in a shared turn it runs first
 REPLAY_MEMORY_S = 3600.0  # high-water marks of forgotten senders are kept this long
 
 
@@ -364,8 +365,9 @@ class Daemon:
             return
         await self._request_streams("connect")
         self.gcs.connected(cfg.safety.mode)
+        # Polled by the control tick (no loop wake-up per beacon); kernel stamps keep the ages exact.
         self.transport = BeaconTransport(cfg.beacon.address, cfg.beacon.port, cfg.beacon.interface,
-                                         send_port=cfg.beacon.send_port)
+                                         send_port=cfg.beacon.send_port, polled=True)
         await self.transport.start(self._on_datagram)
         self.event(Event.PASSIVE if self.passive else Event.CONNECTED)
         await self._watch_link()
@@ -383,7 +385,7 @@ class Daemon:
         tel = self.vehicle.telemetry
         was = tel.connected
         last_request_s = time.monotonic()
-        schedule = Schedule(self._clock_origin_s, LINK_CHECK_S)
+        schedule = Schedule(self._clock_origin_s, LINK_CHECK_S, after_s=AFTER_TICK_S)
         while True:
             await schedule.wait()
             now_s = time.monotonic()
@@ -462,17 +464,17 @@ class Daemon:
         return None
 
     # --- beacons ---------------------------------------------------------------------------
-    def _on_datagram(self, data: bytes) -> None:
-        # Our reading of the senders' clock (shifted like our own beacons for fault runs).
-        clock_us = time.time_ns() // 1000 + int(self.cfg.beacon.clock_offset_s * 1e6)
-        self.receiver.handle(data, time.monotonic(), clock_us)
+    def _on_datagram(self, data: bytes, rx_s: float, rx_unix_us: int) -> None:
+        # Our reading of the senders' clock at the arrival (shifted like our own beacons for fault runs).
+        clock_us = rx_unix_us + int(self.cfg.beacon.clock_offset_s * 1e6)
+        self.receiver.handle(data, rx_s, clock_us)
 
     def _status_flags(self, snap: TelemetrySnapshot) -> Status:
         steering = not (self.passive or self.shadow) and self.cfg.apf.avoid
         return beacon_flags(snap, self.state, self.rules, steering=steering, manoeuvring=self.last_diag_avoiding)
 
     async def _beacon_send(self) -> None:
-        schedule = Schedule(self._clock_origin_s, 1.0 / self.cfg.beacon.rate_hz)
+        schedule = Schedule(self._clock_origin_s, 1.0 / self.cfg.beacon.rate_hz, after_s=AFTER_TICK_S)
         tel = self.vehicle.telemetry
         while True:
             await schedule.wait()
@@ -536,6 +538,8 @@ class Daemon:
             lateness = now_s - due_s
             schedule.skip_missed(now_s)  # skip missed ticks rather than bursting to catch up
             self.vehicle.refresh_telemetry()  # what MAVSDK delivered since: this tick's telemetry
+            if self.transport is not None:
+                self.transport.poll()  # the beacons that arrived since, with their arrival times
             self.ticks += 1
             if len(self.lateness_s) < 100_000:
                 self.lateness_s.append(lateness)
@@ -693,16 +697,18 @@ class Daemon:
 
 
 class Schedule:
-    """A periodic task's due times, ``origin_s + k * period_s`` on the monotonic clock.
+    """A periodic task's due times, ``origin_s + k * period_s (+ after_s)`` on the monotonic clock.
 
     Computed by multiplication from one origin, not by adding periods, so schedules of
-    commensurate periods share exact instants; :meth:`wait` sleeps with ``loop.call_at`` to
+    commensurate periods share their instants; :meth:`wait` sleeps with ``loop.call_at`` to
     the instant itself (``asyncio.sleep`` would add its delay to a fresh reading of the
-    clock), so the loop pops all timers due at it in one turn, after one wake-up.
+    clock), so the loop pops all timers due at it in one turn, after one wake-up (the loop
+    wakes a fraction of a millisecond late, so ``after_s`` of a microsecond still shares the
+    turn, and orders it: the control tick first, its lateness not the beacon's work).
     """
 
-    def __init__(self, origin_s: float, period_s: float) -> None:
-        self.origin_s, self.period_s = origin_s, period_s
+    def __init__(self, origin_s: float, period_s: float, after_s: float = 0.0) -> None:
+        self.origin_s, self.period_s = origin_s + after_s, period_s
         self.k = 0
 
     async def wait(self) -> float:
