@@ -151,8 +151,15 @@ class FakeAutopilot(ProtocolMixin, TelemetryMixin, FaultsMixin, ControlMixin):
             interval_s, due = slot
             if now_s >= due:
                 out.extend(self._produce(msg_id, now_s))
-                slot[1] = due + interval_s if now_s - due < interval_s else now_s + interval_s
+                slot[1] = self.next_slot_s(now_s, interval_s)
         return out
+
+    def next_slot_s(self, now_s: float, interval_s: float) -> float:
+        """The first instant after ``now_s`` on the stream's grid, ``boot + k * interval_s``.
+        Streams on one grid (10 Hz position, 2 Hz status, 1 Hz heartbeat) fall due together,
+        as ArduPilot's scheduler sends what is due in one loop: one wake-up for all of them,
+        not one per stream at phases set by when each was asked for."""
+        return self._boot_s + (math.floor((now_s - self._boot_s) / interval_s) + 1) * interval_s
 
     def next_due_s(self) -> float:
         """When :meth:`tick` next has a message to send (heartbeat or a requested stream)."""

@@ -253,7 +253,7 @@ class FakeApProcess:
         # readiness: about 20 wake-ups a second instead of one per physics step.
         truth_period = 1.0 / TRUTH_HZ
         next_tick = time.monotonic()
-        next_truth = next_tick
+        next_truth = self.ap.next_slot_s(next_tick, truth_period)  # on the streams' grid
         socks: list[socket.socket] = [self.sock] + ([self.ctl] if self.ctl else []) + \
             ([self.gcs.sock] if self.gcs else [])
         while not self.stop:
@@ -272,12 +272,10 @@ class FakeApProcess:
                 self.gcs.drain()
             if now >= wake:
                 self.send(self.ap.tick(now), now)
-                next_tick = max(next_tick, now) + IDLE_WAKE_S
+                next_tick = now + IDLE_WAKE_S  # any tick counts: no idle wake-up between streams
                 if self.truth is not None and now >= next_truth:
                     self.truth.write(json.dumps(self.ap.truth(now)) + "\n")
-                    next_truth += truth_period
-                    if next_truth < now:
-                        next_truth = now + truth_period
+                    next_truth = self.ap.next_slot_s(now, truth_period)
         return 0
 
     def close(self) -> None:
