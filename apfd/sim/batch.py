@@ -233,8 +233,27 @@ class Params:
         flag, i = self._row[name]
         return self.flags[i] if flag else self.floats[i]
 
-    def take(self, idx: np.ndarray) -> "Params":
-        return Params(self.floats[:, idx], self.flags[:, idx], self._row)
+    def take(self, idx: np.ndarray) -> "_Taken":
+        return _Taken(self, idx)
+
+
+class _Taken:
+    """``Params`` of the columns ``idx``, each row gathered when first read (a tick reads about
+    half of them; gathering all at once cost a tenth of the controller's time)."""
+
+    __slots__ = ("base", "idx", "_rows")
+
+    def __init__(self, base: Params, idx: np.ndarray) -> None:
+        self.base, self.idx, self._rows = base, idx, {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        row = self._rows.get(name)
+        if row is None:
+            row = self._rows[name] = self.base[name][self.idx]
+        return row
+
+    def take(self, idx: np.ndarray) -> "_Taken":
+        return _Taken(self.base, self.idx[idx])
 
 
 class Pairs(NamedTuple):
@@ -480,7 +499,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         if coop.any():  # apf._tie_break: an apfd vehicle is passed on the side its bearing turns to
             spin = rn * vr1 - re * vr0
             kept = np.where(has_side[k] & (side[k] != 0), side[k], 1)
-            want_c = np.where(np.abs(spin) >= turn_m_s * hypot(rn, re), np.where(spin < 0.0, 1, -1), kept)
+            want_c = np.where(np.abs(spin) >= turn_m_s * d_true[k], np.where(spin < 0.0, 1, -1), kept)
             want = np.where(coop, want_c, want)
         want = np.where(ahead, want, 0).astype(side.dtype)
         held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < A["tie_break_hold_s"][ok_]))
@@ -683,10 +702,12 @@ class _Fleet:
         self.side = np.zeros(shape, dtype=np.int8)
         self.side_since = np.zeros(shape)
         self.gated_at = np.full(shape, -np.inf)
+        self.mem_any = np.zeros(V, dtype=bool)  # the vehicle's memory holds anything (a row of the two above)
         # Beacons sent, by sender and sequence number (a ring long enough for any held entry).
         delay_max = max(float(d) for d in self.delay_steps) / fast.PHYSICS_HZ + fast.REORDER_DELAY_S[1]
         self.ring = int(2 ** math.ceil(math.log2((fast.NEIGHBOR_TIMEOUT_S + delay_max + 1.0) * fast.BEACON_HZ + 4)))
-        self.bcn = np.zeros((V, self.ring, 6))  # (sender, seq % ring, BCN_FIELDS)
+        # (BCN_FIELDS, sender * ring + seq % ring): a gather of pairs gives contiguous rows
+        self.bcn = np.zeros((6, V * self.ring))
 
 
 def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | None = None,
@@ -790,7 +811,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         nonlocal ctr
         F.seq[senders] += 1
         slot = F.seq[senders] % F.ring
-        F.bcn[senders, slot] = F.own_m[_BCN_OWN_ROWS][:, senders].T
+        F.bcn[:, senders * F.ring + slot] = F.own_m[_BCN_OWN_ROWS][:, senders]
         g = F.group[senders]
         cnt_v["beacons_sent"][senders] += 1
         # every (sender, receiver) of the same group, in the scalar engine's order
@@ -908,19 +929,18 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         av = F.avoid[tick]
         if av.any():
             rows = tick[av]
-            held = F.held_seq[rows]
-            expired = (held > 0) & (F.rx_s[rows] < t - timeout)
-            if expired.any():
-                held[expired] = 0
-                F.held_seq[rows] = held
-                F.entries[rows] -= expired.sum(axis=1)
-            ri, cj = np.nonzero(held > 0)  # row-major: by vehicle, then sender id
+            ri, cj = np.nonzero(F.held_seq[rows] > 0)  # row-major: by vehicle, then sender id
+            expired = F.rx_s[rows[ri], cj] < t - timeout
+            if expired.any():  # NeighborTable's expiry at the receiver's tick
+                F.held_seq[rows[ri[expired]], cj[expired]] = 0
+                F.entries -= np.bincount(rows[ri[expired]], minlength=V)
+                ri, cj = ri[~expired], cj[~expired]
             owner = np.flatnonzero(av)[ri]
             veh = rows[ri]
             flat = veh * size + cj
             snd = F.col_vehicle[F.group[veh], cj]
             slot = F.held_seq.ravel()[flat] % F.ring
-            B = F.bcn[snd, slot].T  # BCN_FIELDS rows, one column per pair
+            B = F.bcn[:, snd * F.ring + slot]  # BCN_FIELDS rows, one column per pair
             bn, be, _, bvn, bve, bsp = B
             keep = np.ones(len(flat), dtype=bool)
             cut_enabled = F.cut_enabled[veh]
@@ -951,7 +971,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                 if len(maybe):
                     is_far[maybe] = far(hypot(rvn[maybe], rve[maybe]), maybe)
                 mem_keep = F.has_side.ravel()[flat] | (F.gated_at.ravel()[flat] > -np.inf)
-                any_mem = (F.has_side[rows].any(axis=1) | (F.gated_at[rows] > -np.inf).any(axis=1))[ri]
+                any_mem = F.mem_any[veh]
                 keep = ~(cut_enabled & is_far & ~(any_mem & mem_keep))
             n_cut = len(keep) - int(np.count_nonzero(keep))
             if n_cut:
@@ -977,11 +997,13 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         # the new memory: rows of the ticking vehicles are replaced by what the tick kept
         F.has_side[tick] = False
         F.gated_at[tick] = -np.inf
+        F.mem_any[tick] = False
         if len(pflat):
             F.has_side.ravel()[pflat] = out.has_side
             F.side.ravel()[pflat] = out.side
             F.side_since.ravel()[pflat] = out.side_since
             F.gated_at.ravel()[pflat] = out.gated_at
+            F.mem_any[pflat[out.has_side | (out.gated_at > -np.inf)] // size] = True
         F.progress[tick] = out.progress
         F.last_t[tick], F.last_cn[tick], F.last_ce[tick] = out.last_t_s, out.last_cmd_n, out.last_cmd_e
         # model.set_velocity_setpoint (GUIDED: every ticking vehicle is)
