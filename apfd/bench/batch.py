@@ -104,8 +104,8 @@ def measure(quick: bool = False, progress: Callable[[str], None] = lambda s: Non
         return {"swarm": swarm((16,), {16: 20.0}, progress),
                 "encounters": encounters(48, 4, progress=progress)}
     # 256: as the fast engine's part (200 s covers the crowd at the centre); 1000: the circle is
-    # 6.4 km across, 200 s is the approach only (the vehicles meet after about 640 s).
-    return {"swarm": swarm((16, 64, 256, 1000), {256: 200.0, 1000: 200.0}, progress),
+    # 6.4 km across, the vehicles meet after about 640 s: 800 s covers the approach and the crowd.
+    return {"swarm": swarm((16, 64, 256, 1000), {256: 200.0, 1000: 800.0}, progress),
             "encounters": encounters(progress=progress)}
 
 
@@ -177,11 +177,15 @@ def bounds(p: dict[str, Any]) -> list[str]:
                    f"not the crowd where all meet (after about {big['radius_m'] / 10:.0f} s).")
     e = next((x for x in _encounter_rows(p) if x["subset"] == "two vehicles"), None)
     if e and e["speedup"] < 10:
-        out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. A batch pays a fixed number of numpy calls per physics "
-                   f"step for as long as its longest run flies, and the model's encounters differ in length (a "
-                   f"median of about 80 s, a tail to the time limit) and in size (2 to 8 vehicles), so most steps "
-                   f"carry few runs; identical two-vehicle head-ons in batches of 4000 ran at about 10x. Exact "
-                   f"math.hypot (about 25 numpy operations per norm) is a large part of the per-vehicle cost.")
+        out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. Per physics step a batch makes a fixed "
+                   f"number of numpy calls (about 1 ms of them at this size) whatever the number of runs, and "
+                   f"the fast engine spends about 6.5 us per vehicle and step: a batch of "
+                   f"{e['batch_encounters']} two-vehicle runs pays about as much in call overhead as in "
+                   f"arithmetic. The rest: setting up and collecting each run (the fast engine's own setup, "
+                   f"its takeoff templates included, and the tracks), the runs handed to the fast engine "
+                   f"(deadlocks flying to their limit), and the exact math.hypot (about 25 numpy operations "
+                   f"a norm) wherever a norm's bits reach a track. Bigger batches (the Monte Carlo's tasks "
+                   f"of 1000 encounters and more) amortise the first part, not the others.")
     for r in p["swarm"]:
         want = 10.0 if r["vehicles"] == 256 else 1.0 if r["vehicles"] == 1000 else None
         if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:
