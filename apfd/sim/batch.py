@@ -727,11 +727,13 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
     or one per run). ``wall_time_s`` of each is the whole batch's wall time divided by the
     number of runs. The Monte Carlo's drop-in for ``[fast.run(s, seed) for ...]``.
 
+    Runs are batched by width (2, 4, 8, ... vehicles: a run of 3 rides in a group of 4).
     ``hand_off``: a batch costs a fixed number of numpy calls per step however few runs are
-    in it, so runs of a size with fewer than ``MIN_BATCH_RUNS`` runs, and the last few
-    stragglers of a batch (deadlocks flying to their time limit), are flown from the start on
-    the fast engine instead, which gives the same tracks bit for bit; their results say
-    ``info["flown_by"] = "fast"``."""
+    in it, so the runs of a width with fewer than ``MIN_BATCH_RUNS`` runs, and the last
+    stragglers of a batch (at most ``HAND_OFF_RUNS`` left, or a few past ``HAND_OFF_TAIL``
+    times the median run's length: deadlocks flying to their time limit), are flown from the
+    start on the fast engine instead, which gives the same tracks bit for bit; their results
+    say ``info["flown_by"] = "fast"``."""
     if len(scenarios) != len(seeds):
         raise ValueError("one seed per scenario")
     check_params()
