@@ -834,15 +834,14 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             np.add.at(cnt["lost"], gg[lost], 1)
             keep = ~lost
             s, r, gg, seq, sid, rid = s[keep], r[keep], gg[keep], seq[keep], sid[keep], rid[keep]
-        copies = np.ones(len(s), dtype=np.int64)
+        c = np.zeros(len(s), dtype=np.int64)  # copy c of each delivery; order: sender, receiver, copy
         dupe = F.dup[gg] > 0
         if dupe.any():
             copies = np.where(dupe & (_u(F.seed_key[gg], 2, sid, rid, seq) < F.dup[gg]), 2, 1)
             np.add.at(cnt["duplicated"], gg, copies - 1)
-        # copy c of each delivery; order: sender, receiver, copy
-        rep = np.repeat(np.arange(len(s)), copies)
-        c = np.arange(len(rep)) - np.repeat(np.cumsum(copies) - copies, copies)
-        s, r, gg, seq, sid, rid = s[rep], r[rep], gg[rep], seq[rep], sid[rep], rid[rep]
+            rep = np.repeat(np.arange(len(s)), copies)
+            c = np.arange(len(rep)) - np.repeat(np.cumsum(copies) - copies, copies)
+            s, r, gg, seq, sid, rid = s[rep], r[rep], gg[rep], seq[rep], sid[rep], rid[rep]
         due = k + F.delay_steps[gg]
         ro = F.reorder[gg] > 0
         if ro.any():
@@ -863,6 +862,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             due = due + extra
         order = ctr + np.arange(len(s))
         ctr += len(s)
+        if len(due) and due.min() == due.max():  # no delay or reordering in this batch: one due step
+            pending[int(due[0])].append((r, F.col_of[s], seq, order))
+            return
         for d in np.unique(due):
             m = due == d
             pending[int(d)].append((r[m], F.col_of[s[m]], seq[m], order[m]))
