@@ -894,8 +894,24 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         new = held[bflat] == 0
         need = np.bincount(br[new], minlength=V)
         full = (F.entries + need) > max_senders
+        refuse = np.zeros(len(br), dtype=bool)
+        if full.any():
+            # A table that is full and holds no timed-out entry refuses every sender it does not
+            # hold, in any order (updates only refresh entries: nothing can be evicted during this
+            # step), and takes its held senders' newer beacons as the common case does.
+            cand = np.flatnonzero(full & (F.entries >= max_senders))
+            if len(cand):
+                stale = ((F.held_seq[cand] > 0) & (F.rx_s[cand] < t - timeout)).any(axis=1)
+                sat = np.zeros(V, dtype=bool)
+                sat[cand[~stale]] = True
+                refused = sat[r] & (held[flat] == 0)  # every such offer counts (NeighborTable.offer)
+                if refused.any():
+                    for gi, n in zip(*np.unique(F.group[r[refused]], return_counts=True)):
+                        counters[int(gi)]["table_table_full"] += int(n)
+                refuse = sat[br] & new
+                full &= ~sat
         slow = full[br]
-        acc = ~slow & (bseq > held[bflat])
+        acc = ~slow & ~refuse & (bseq > held[bflat])
         held[bflat[acc]] = bseq[acc]
         F.rx_s.ravel()[bflat[acc]] = t
         F.upd.ravel()[bflat[acc]] = k * (1 << 40) + border[acc]
