@@ -139,7 +139,7 @@ class BeaconTransport:
                 continue
             self.received += 1
             self._since_poll += 1
-            rx_s, rx_us = _arrival(anc, mono_s, wall_ns)
+            rx_s, rx_us = arrival(anc, mono_s, wall_ns)
             try:
                 handle(data, rx_s, rx_us)
             except Exception as exc:  # the receive path never raises; if it did, count, go on
@@ -162,7 +162,7 @@ class BeaconTransport:
         self._sock.close()
 
 
-def _arrival(ancillary: list, mono_s: float, wall_ns: int) -> tuple[float, int]:
+def arrival(ancillary: list, mono_s: float, wall_ns: int) -> tuple[float, int]:
     """A datagram's arrival (monotonic s, wall us) from its kernel stamp (wall clock), read
     against the clocks at the drain; without a believable stamp, the drain's own time."""
     for level, kind, raw in ancillary:

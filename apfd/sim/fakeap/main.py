@@ -14,6 +14,7 @@ import time
 from typing import Any, Sequence, TextIO
 
 from apfd.shell import logsetup
+from apfd.shell.transport import SO_TIMESTAMPNS, arrival
 from apfd.sim.fakeap.autopilot import FakeApConfig, FakeAutopilot
 from apfd.sim.fakeap.gcs import GcsLink
 from apfd.sim.model import Mode
@@ -161,6 +162,16 @@ class FakeApProcess:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
+        # MAVLink in is read when the loop wakes for its own reasons (a stream, the heartbeat, at
+        # least every IDLE_WAKE_S), not on every datagram: MAVSDK re-sends the setpoint at 20 Hz,
+        # and each wake-up costs more than the message. The kernel stamps each datagram's
+        # arrival, so a setpoint still acts from the moment it arrived (physics is stepped to
+        # it first); replies (COMMAND_ACK) leave at the next wake-up, within IDLE_WAKE_S.
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            self.polled = True
+        except OSError:  # no kernel stamps: read on readiness
+            self.polled = False
         self.ctl: socket.socket | None = None
         if control_port is not None:
             self.ctl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -204,22 +215,24 @@ class FakeApProcess:
                     self.send_errors += 1
 
     def _drain_mavlink(self, now: float) -> None:
+        wall_ns = time.time_ns()
         for _ in range(MAX_DATAGRAMS_PER_WAKE):
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, anc, _, addr = self.sock.recvmsg(65535, 64)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. ECONNREFUSED reported for an earlier send
                 continue
-            if self.ap.is_silent(now):
-                self.ap.receive(data, now)  # counted and dropped
+            t = min(now, arrival(anc, now, wall_ns)[0])  # when it arrived (monotonic)
+            if self.ap.is_silent(t):
+                self.ap.receive(data, t)  # counted and dropped
                 continue
             if addr in self.peers or len(self.peers) < MAX_PEERS:
-                self.peers[addr] = now
-            # Physics up to now first: a setpoint acts from its arrival on, not on the steps
-            # before it (the loop no longer wakes for every physics step).
-            self.ap.advance_physics(now)
-            self.send(self.ap.receive(data, now), now)
+                self.peers[addr] = t
+            # Physics up to its arrival first: a setpoint acts from then on, not on the steps
+            # before it (the loop does not wake for every physics step).
+            self.ap.advance_physics(t)
+            self.send(self.ap.receive(data, t), now)
 
     def _drain_control(self, now: float) -> None:
         assert self.ctl is not None
@@ -254,7 +267,7 @@ class FakeApProcess:
         truth_period = 1.0 / TRUTH_HZ
         next_tick = time.monotonic()
         next_truth = self.ap.next_slot_s(next_tick, truth_period)  # on the streams' grid
-        socks: list[socket.socket] = [self.sock] + ([self.ctl] if self.ctl else []) + \
+        socks: list[socket.socket] = ([] if self.polled else [self.sock]) + ([self.ctl] if self.ctl else []) + \
             ([self.gcs.sock] if self.gcs else [])
         while not self.stop:
             wake = min(next_tick, self.ap.next_due_s(), next_truth if self.truth is not None else math.inf)
@@ -264,7 +277,7 @@ class FakeApProcess:
             except InterruptedError:
                 readable = []
             now = time.monotonic()
-            if self.sock in readable:
+            if self.polled or self.sock in readable:
                 self._drain_mavlink(now)
             if self.ctl is not None and self.ctl in readable:
                 self._drain_control(now)
