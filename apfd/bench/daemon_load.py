@@ -64,7 +64,7 @@ class _LogTail:
 
 def _start_fakeap(mav_port: int, log_path: Path, profile_to: Path | None = None) -> tuple[subprocess.Popen, dict]:
     home = ",".join(str(x) for x in (*HOME, 0))
-    prof = ["-m", "cProfile", "-o", str(profile_to)] if profile_to is not None else []
+    prof = ["-m", "apfd.bench.cpuprofile", "-o", str(profile_to)] if profile_to is not None else []
     proc = subprocess.Popen([sys.executable, *prof, "-m", "apfd.sim.fakeap", "--out", f"127.0.0.1:{mav_port}",
                              "--sysid", "1", "--home", home, "--ekf-delay-s", "1", "--control", "0"],
                             stdout=subprocess.PIPE, stderr=open(log_path, "wb"), env=_env())
@@ -86,10 +86,12 @@ def _window(pid: int, seconds: float, others: dict[str, int] | None = None) -> d
     others = others or {}
     c0, w0, m0 = procstat.cpu_s(pid), time.monotonic(), procstat.machine_busy_s()[0]
     th0 = procstat.thread_cpu_s(pid)
+    wk0 = procstat.thread_wakeups(pid)
     o0 = {k: procstat.cpu_s(p) for k, p in others.items()}
     time.sleep(seconds)
     c1, w1, m1 = procstat.cpu_s(pid), time.monotonic(), procstat.machine_busy_s()[0]
     th1 = procstat.thread_cpu_s(pid)
+    wk1 = procstat.thread_wakeups(pid)
     o1 = {k: procstat.cpu_s(p) for k, p in others.items()}
     mem = procstat.memory_kib(pid)
     cpu = (c1 - c0) / (w1 - w0) if c0 is not None and c1 is not None else None
@@ -97,7 +99,9 @@ def _window(pid: int, seconds: float, others: dict[str, int] | None = None) -> d
                  if o0.get(k) is not None and o1.get(k) is not None}
     threads = {k: (th1[k] - th0.get(k, 0.0)) / (w1 - w0) for k in th1}
     threads = dict(sorted(((k, v) for k, v in threads.items() if v > 0), key=lambda kv: -kv[1]))
-    return {"t0": w0, "t1": w1, "cpu_core_share": cpu, "thread_core_share": threads, "rss_mib": mem.get("VmRSS", 0) / 1024,
+    wakeups = (wk1 - wk0) / (w1 - w0) if wk0 is not None and wk1 is not None else None
+    return {"t0": w0, "t1": w1, "cpu_core_share": cpu, "thread_core_share": threads, "loop_wakeups_per_s": wakeups,
+            "rss_mib": mem.get("VmRSS", 0) / 1024,
             "peak_rss_mib": mem.get("VmHWM", 0) / 1024, "threads": mem.get("Threads"),
             "machine_busy_cores": (m1 - m0) / (w1 - w0), **other_cpu, "stalls": _summary(monitor, 15.0)}
 
@@ -131,7 +135,7 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
     cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     ap, ready = _start_fakeap(mav_port, out_dir / "fakeap.log",
                               profile_to.with_name("fakeap.prof") if profile_to is not None else None)
-    prof = ["-m", "cProfile", "-o", str(profile_to)] if profile_to is not None else []
+    prof = ["-m", "apfd.bench.cpuprofile", "-o", str(profile_to)] if profile_to is not None else []
     daemon = subprocess.Popen([sys.executable, *prof, "-m", "apfd", "--config", str(cfg_path)],
                               stdout=open(out_dir / "apfd.log", "wb"), stderr=subprocess.STDOUT, env=_env())
     traffic: list[tuple[str, subprocess.Popen]] = []
@@ -242,9 +246,9 @@ PROFILE_PARTS = (
     ("  flight-log record (write)", "apfd/shell/flightlog.py", "write"),
     ("  neighbour snapshot", "apfd/shell/daemon.py", "_neighbors"),
     ("  velocity setpoint (MAVSDK)", "apfd/shell/vehicle.py", "send_velocity"),
-    ("beacons in (read, verify, table)", "apfd/shell/transport.py", "_drain"),
+    ("  MAVSDK telemetry (applied)", "apfd/shell/vehicle.py", "refresh_telemetry"),
+    ("  beacons in (read, verify, table)", "apfd/shell/transport.py", "_drain"),
     ("beacons out (encode, sign, send)", "apfd/shell/daemon.py", "_beacon_send"),
-    ("MAVSDK telemetry callbacks", "apfd/shell/vehicle.py", "_pump"),
     ("GCS messages (STATUSTEXT, ADS-B)", "apfd/shell/gcs.py", "run"),
 )
 
@@ -261,10 +265,13 @@ def profile(out_dir: Path, window_s: float = 15.0, warmup_s: float = 3.0,
 
 
 def profile_summary(prof: Path) -> dict:
+    """Shares of a core over the process's life (its wall time, written beside the stats by
+    :mod:`apfd.bench.cpuprofile`); the times are the loop thread's CPU time."""
     import pstats
 
     st = pstats.Stats(str(prof))
-    life_s = st.total_tt  # the loop thread's whole life, idle waits included
+    wall = prof.with_name(prof.name + ".wall")
+    life_s = float(wall.read_text()) if wall.exists() else st.total_tt
     rows = []
     for name, suffix, func in PROFILE_PARTS:
         hits = [v for (f, _, fn), v in st.stats.items() if f.endswith(suffix) and fn == func]
@@ -272,7 +279,6 @@ def profile_summary(prof: Path) -> dict:
         cum = sum(v[3] for v in hits)
         rows.append({"part": name, "calls_per_s": calls / life_s, "core_share": cum / life_s,
                      "us_per_call": cum / calls * 1e6 if calls else None})
-    waits = sum(v[2] for (_, _, fn), v in st.stats.items() if fn == "<method 'poll' of 'select.epoll' objects>")
     loop = [v for (f, _, fn), v in st.stats.items() if f.endswith("asyncio/base_events.py") and fn == "_run_once"]
-    return {"life_s": life_s, "busy_share": (life_s - waits) / life_s, "loop_wakeups_per_s":
+    return {"life_s": life_s, "busy_share": st.total_tt / life_s, "loop_wakeups_per_s":
             sum(v[1] for v in loop) / life_s, "rows": rows}

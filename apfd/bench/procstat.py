@@ -124,6 +124,17 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
     return out
 
 
+def thread_wakeups(pid: int) -> int | None:
+    """Voluntary context switches of ``pid``'s main thread so far: how often it slept and woke."""
+    try:
+        for line in Path(f"/proc/{pid}/task/{pid}/status").read_text().splitlines():
+            if line.startswith("voluntary_ctxt_switches:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
 def stall_phase(stalls: list[list[float]], cycle_s: float = 0.5, width_s: float = 0.1) -> tuple[float | None, float]:
     """Where periodic stalls fall: the start (mod ``cycle_s``) of the ``width_s`` window that
     holds most stall starts, and the share of stalls in it (0.2 would be no periodicity)."""

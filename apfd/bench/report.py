@@ -235,8 +235,10 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
                         [[f"{d['flood_rate_target']:,.0f}", f"{fl.get('rate_per_s', 0):,.0f}", f"{fl.get('sent', 0):,}",
                           f"{fl.get('received_by_daemon', 0):,}", f"{fl.get('dropped_by_kernel', 0):,}"]]))
         if any(ph.get("thread_core_share") for ph in d["phases"]):
-            out.append(("3c. Daemon CPU by thread (share of one core)", ["phase", "threads (busiest first)"],
-                        [[ph["phase"], ", ".join(f"{k} {v:.1%}" for k, v in list(ph.get("thread_core_share", {}).items())[:6])]
+            out.append(("3c. Daemon CPU by thread (share of one core)",
+                        ["phase", "threads (busiest first)", "loop thread wake-ups / s"],
+                        [[ph["phase"], ", ".join(f"{k} {v:.1%}" for k, v in list(ph.get("thread_core_share", {}).items())[:6]),
+                          "-" if ph.get("loop_wakeups_per_s") is None else f"{ph['loop_wakeups_per_s']:.0f}"]
                          for ph in d["phases"]]))
     f = parts.get("fast")
     if f:
@@ -250,12 +252,12 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
                       ("timed out" if r["timed_out"] else "complete")] for r in f["rows"]]))
     prof = (d or {}).get("profile")
     if prof:
-        out.append(("3d. Where the daemon's loop thread goes (cProfile: takeoff, idle, 10 neighbours)",
+        out.append(("3d. Where the daemon's loop thread goes (cProfile on its CPU clock: takeoff, idle, 10 neighbours)",
                     ["part", "calls / s", "us per call", "share of a core"],
                     [[r["part"], f"{r['calls_per_s']:.1f}", "-" if r["us_per_call"] is None else f"{r['us_per_call']:.0f}",
                       _pct(r["core_share"], 2)] for r in prof["rows"]]
                     + [["loop thread busy (all of the above and the event loop itself)",
-                        f"{prof['loop_wakeups_per_s']:.0f} wake-ups", "-", _pct(prof["busy_share"], 2)]]))
+                        f"{prof['loop_wakeups_per_s']:.0f} loop turns", "-", _pct(prof["busy_share"], 2)]]))
     if parts.get("batch"):
         from apfd.bench import batch
         out += batch.tables(parts["batch"])
@@ -437,14 +439,19 @@ NOTES: dict[str, list[str]] = {
             "the daemon, a bigger process than the monitor, stays stalled longer), against the share",
             "that window would catch by chance."],
     "3c": ["Per thread from /proc/PID/task: 'main' is the asyncio loop thread (ticks, beacons in and",
-           "out, flight-log records, MAVSDK's Python callbacks); the other threads keep the process's",
-           "name ('python'): MAVSDK's native threads, the flight log's fsync thread and the loop",
-           "watchdog, summed. Resolution: one clock tick (10 ms) over the window."],
-    "3d": ["One more flight of the same daemon under cProfile (its asyncio thread; MAVSDK's native",
-           "threads are not seen, see 3c), over the process's life: cumulative time per part over the",
-           "life, so shares read as shares of one core, all inflated alike by the profiler. Indented",
-           "rows are inside the control tick. The rest of 'busy' is the event loop itself: one",
-           "wake-up per timer, datagram and MAVSDK callback."],
+           "out, flight-log records, applying MAVSDK's telemetry); the other threads keep the process's",
+           "name ('python'): MAVSDK's native threads (its telemetry callbacks park their values there),",
+           "the flight log's fsync thread and the loop watchdog, summed. Resolution: one clock tick",
+           "(10 ms) over the window. Wake-ups: the loop thread's voluntary context switches per second",
+           "(each sleep and wake-up costs more on this VM than a tick's Python work, so the daemon",
+           "wakes once per tick: the beacon sender and link watch share the tick's instants, beacons",
+           "are read by the tick with the kernel's arrival stamps, MAVSDK's telemetry is applied by it)."],
+    "3d": ["One more flight of the same daemon under cProfile timed by its asyncio thread's CPU clock",
+           "(apfd.bench.cpuprofile; MAVSDK's native threads are not seen, see 3c), over the process's",
+           "life: CPU time per part over the life's wall time, so shares read as shares of one core,",
+           "all inflated alike by the profiler's own cost per call. Indented rows are inside the",
+           "control tick. The rest of 'busy' is the event loop itself; 'loop turns' counts its",
+           "iterations (a turn with callbacks ready does not sleep)."],
     "3b": ["Sent from one process with sendto in 1 ms batches; 'read by daemon' is the daemon's",
            "bad-tag drop counter (only the flood sends bad tags); the difference was dropped by the",
            "kernel (socket buffer full) before the daemon could read it."],

@@ -12,7 +12,11 @@ A few long-lived tasks under one ``asyncio.TaskGroup``, each owning one thing:
   assembles the neighbours (:func:`apfd.core.neighborhood.assemble`), runs
   :func:`apfd.core.tick.step`, sends the command while the state says so and logs every
   input and output;
-- ``beacon_send``: our beacon at ``beacon.rate_hz``; received beacons arrive by callback.
+- ``beacon_send``: our beacon at ``beacon.rate_hz``. Received beacons are read by the tick
+  (:meth:`apfd.shell.transport.BeaconTransport.poll`, with the kernel's arrival times), and
+  MAVSDK's telemetry is applied by it (``Vehicle.refresh_telemetry``): with the periodic
+  tasks on one :class:`Schedule` the loop wakes about once per tick, each wake-up on a small
+  CPU costing more than the tick's Python work (docs/performance.md, 3c).
 
 On entering a state the daemon runs that state's action (one action task at a time; a new
 state cancels the old action). A thread watchdog, independent of the loop, ends MAVSDK's
