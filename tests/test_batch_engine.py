@@ -271,3 +271,31 @@ def test_monte_carlo_rows_are_the_fast_engines(monkeypatch):
         return [{k: v for k, v in r.items() if k not in store.TIMING_FIELDS} for r in rows]
 
     assert strip(batch_rows) == strip(fast_rows)
+
+
+def test_three_non_avoiders_guarded_together_match_the_fast_engine(monkeypatch):
+    """apf.guard_all's joint answer (three or more non-avoiders guarded at once) on the batch
+    engine: MC encounter 6452 (three non-avoiders, 5 vehicles) gives the fast engine's row."""
+    from apfd.core import apf
+    from apfd.mc import model as mc_model, runner, store
+
+    monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
+    monkeypatch.setattr(batch, "HAND_OFF_RUNS", 0)
+    monkeypatch.setattr(batch, "HAND_OFF_TAIL", math.inf)
+    fired = []
+    real = apf.guard_all
+
+    def spy(command, guards, v_max):
+        fired.append(sum(g[3] is not None for g in guards) >= apf.JOINT_MIN_NONCOOP)
+        return real(command, guards, v_max)
+
+    monkeypatch.setattr(apf, "guard_all", spy)
+    m = mc_model.load(REPO / "configs/mc/default.yaml")
+    jobs = [(6452, ("off", "safe"), None)]
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k not in store.TIMING_FIELDS} for r in rows]
+
+    fast_rows = strip(runner.run_batch(m, 2026, jobs, "fast"))
+    assert any(fired)  # the joint rule was exercised
+    assert strip(runner.run_batch(m, 2026, jobs, "batch")) == fast_rows

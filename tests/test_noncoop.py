@@ -129,3 +129,36 @@ def test_a_faster_intruder_is_escaped_across_its_track_not_fled_from():
     assert towards_m_s(cmd, me, it) <= 1e-9
     assert abs(cmd.ve_m_s) > abs(cmd.vn_m_s)
     assert math.hypot(cmd.vn_m_s, cmd.ve_m_s) == pytest.approx(5.0)
+
+
+
+def test_three_non_avoiders_are_guarded_together_not_one_after_the_other():
+    # Each guard applied in turn: a later one moves the command back into an earlier one's
+    # velocity obstacle (MC encounter 6452, three non-avoiders at once: 3.7 m). Together, a
+    # velocity that keeps out of all three is found.
+    me = own(vn=0.0)
+    them = (intruder(27.3, -9.3, 4.0, 3.4), intruder(-20.8, 43.4, -2.5, -3.2), intruder(22.2, -20.6, 0.2, 1.1))
+    guards = [(x, (-x.north_m, -x.east_m), math.hypot(x.north_m, x.east_m), 17.0, 0) for x in them]
+    in_turn = (SAFE.v_max, 0.0)
+    for x, rel, d, radius, side in guards:
+        in_turn = apf._guard(in_turn, x, rel, d, radius, side, SAFE.v_max)
+    assert min(miss_m(apf.VelocityCommand(*in_turn, 0.0), me, x) for x in them) < 17.0 - 1.0  # the defect
+    both = apf.guard_all((SAFE.v_max, 0.0), guards, SAFE.v_max)
+    assert min(miss_m(apf.VelocityCommand(*both, 0.0), me, x) for x in them) >= 17.0 - 1e-6
+    assert math.hypot(*both) <= SAFE.v_max + 1e-9
+    assert both[0] > 0.0  # still on its way north
+    # With two of them the guards stay in turn (scored together, more MC encounters got worse).
+    assert apf.guard_all((SAFE.v_max, 0.0), guards[:2], SAFE.v_max) == apf._guard(
+        apf._guard((SAFE.v_max, 0.0), *guards[0][:4], 0, SAFE.v_max), *guards[1][:4], 0, SAFE.v_max)
+
+
+@pytest.mark.slow
+def test_mc_encounter_with_three_non_avoiders_keeps_separation():
+    # Encounter 6452 of today's model (seed 2026): three non-avoiding vehicles at once, guarded
+    # one after the other, came within 3.7 m; guarded together 16.4 m.
+    from apfd.mc import model as mc_model, runner
+
+    m = mc_model.load(REPO / "configs/mc/default.yaml")
+    (row,) = runner.run_encounter(m, 2026, 6452, ("safe",))
+    assert row["n_noncooperative"] == 3
+    assert not row["los"] and row["min_sep_m"] >= 15.0

@@ -377,12 +377,10 @@ def compute(
 
     repulsion, repulsion_clipped = limit((rep_n, rep_e), v_max)
     total, command_clipped = limit((attraction[0] + repulsion[0], attraction[1] + repulsion[1]), v_max)
-    for n, rel, d_true, adsb in guards:
-        if adsb is None:
-            total = _no_closing(total, rel, d_true)
-        else:
-            total = _guard(total, n, rel, d_true, params.ds + (adsb_margin if adsb else gps_margin),
-                           sides.get(n.sender_id, (0, 0.0))[0], v_max)
+    if guards:
+        total = guard_all(total, [(n, rel, d_true, None if adsb is None else
+                                   params.ds + (adsb_margin if adsb else gps_margin),
+                                   sides.get(n.sender_id, (0, 0.0))[0]) for n, rel, d_true, adsb in guards], v_max)
 
     if caution:
         total, _ = limit(total, params.stale_speed_m_s)
@@ -543,6 +541,86 @@ def _no_closing(command: tuple[float, float], rel: tuple[float, float], distance
     if away >= 0.0:
         return command
     return (command[0] - away * un, command[1] - away * ue)
+
+
+Guard = tuple[NeighborState, tuple[float, float], float, float | None, int]  # n, rel, distance, radius (None: apfd), side
+
+
+def guard_all(command: tuple[float, float], guards: list[Guard], v_max: float) -> tuple[float, float]:
+    """Features 7 and 1 together: the command kept out of every non-avoider's velocity obstacle
+    (:func:`_guard`) and not closing on any apfd vehicle close in (:func:`_no_closing`).
+
+    Each guard is applied in turn, and the last can undo the others: an MC vehicle among three
+    non-avoiders came within 3.7 m of one. With ``JOINT_MIN_NONCOOP`` non-avoiders guarded at
+    once and the result still breaking any guard, the velocity (the command, each guard's own
+    answer, 36 headings at full, 2/3 and 1/3 of ``v_max``, or stopping) that breaks them least,
+    all scored at once (:func:`_shortfall`), is flown, ties to the one nearest the command; it
+    must beat the in-turn answer by ``JOINT_SLACK_M_S``. With two (or one non-avoider and
+    close apfd vehicles) the guards stay in turn: scored together, of 1 725 MC encounters more
+    got worse than better (a new loss at 14.6 m, after a slow vehicle stopped on a track).
+    """
+    total = command
+    for n, rel, distance_m, radius_m, side in guards:
+        if radius_m is None:
+            total = _no_closing(total, rel, distance_m)
+        else:
+            total = _guard(total, n, rel, distance_m, radius_m, side, v_max)
+    if sum(g[3] is not None for g in guards) < JOINT_MIN_NONCOOP:
+        return total
+    worst = sum(_shortfall(total, g) for g in guards)
+    if worst <= JOINT_SLACK_M_S:
+        return total
+    candidates = [command]
+    for n, rel, distance_m, radius_m, side in guards:
+        candidates.append(_no_closing(command, rel, distance_m) if radius_m is None
+                          else _guard(command, n, rel, distance_m, radius_m, side, v_max))
+    for k in range(ESCAPE_DIRECTIONS):
+        a = 2.0 * math.pi * k / ESCAPE_DIRECTIONS
+        for f in (1.0, 2.0 / 3.0, 1.0 / 3.0):
+            candidates.append((f * v_max * math.cos(a), f * v_max * math.sin(a)))
+    candidates.append((0.0, 0.0))
+    best, best_score, best_gap = total, worst - JOINT_SLACK_M_S, 0.0  # the sequential answer unless clearly beaten
+    for c in candidates:
+        score = sum(_shortfall(c, g) for g in guards)
+        gap = (c[0] - command[0]) ** 2 + (c[1] - command[1]) ** 2
+        if score < best_score - 1e-9 or (abs(score - best_score) <= 1e-9 and gap < best_gap):
+            best, best_score, best_gap = c, score, gap
+    return best
+
+
+JOINT_MIN_NONCOOP = 3  # guard_all: scored together only with this many non-avoiders guarded at once
+JOINT_SLACK_M_S = 0.05  # guard_all: a joint answer must break the guards by this much less than the sequential one
+JOINT_NEAR_M = 10.0  # guard_all: a non-avoider's lacking miss counts in full within this of its radius, less beyond
+COOP_WEIGHT = 1.0  # guard_all: per m/s of closing on a close apfd vehicle
+
+
+def _shortfall(c: tuple[float, float], g: Guard) -> float:
+    """How much velocity ``c`` breaks guard ``g``: its closing speed on a close apfd vehicle
+    (x ``COOP_WEIGHT`` per m/s); inside a non-avoider's radius, backing off slower than it comes
+    (x10 per m/s); outside, the metres its closest approach misses the radius by, in full within
+    ``JOINT_NEAR_M`` of the radius and less the farther it is now."""
+    n, rel, distance_m, radius_m, _ = g
+    if distance_m <= COINCIDENT_M:
+        return 0.0
+    un, ue = rel[0] / distance_m, rel[1] / distance_m  # from it to us
+    if radius_m is None:
+        away = c[0] * un + c[1] * ue
+        return -away * COOP_WEIGHT if away < 0.0 else 0.0
+    if distance_m <= radius_m:
+        need = n.vn_m_s * un + n.ve_m_s * ue
+        away = c[0] * un + c[1] * ue
+        return 10.0 * (need - away) if away < need else 0.0
+    wn, we = c[0] - n.vn_m_s, c[1] - n.ve_m_s
+    approach = wn * un + we * ue
+    if approach >= 0.0:
+        return 0.0
+    speed2 = wn * wn + we * we
+    miss = abs(wn * ue - we * un) * distance_m / math.sqrt(speed2)
+    if miss >= radius_m:
+        return 0.0
+    # The miss lacking, weighted by how near it is now: the same for every candidate (a weight
+    # by the candidate's own time to the closest approach rewards slowing down on its track).
+    return (radius_m - miss) * JOINT_NEAR_M / max(JOINT_NEAR_M, distance_m - radius_m)
 
 
 def _guard(command: tuple[float, float], n: NeighborState, rel: tuple[float, float], distance_m: float,

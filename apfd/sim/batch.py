@@ -527,18 +527,16 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     rep_n, rep_e, _ = _limit(rep_n, rep_e, v_max)
     tot_n, tot_e, _ = _limit(att_n + rep_n, att_e + rep_e, v_max)
     cg = gin & (nb.kind == 0) & (d < Q["coop_guard_m"])  # apf._no_closing (safe, feature 1)
-    if ev.any() or cg.any():  # apf._guard (safe, feature 7): per pair, in pair order (few pairs: the scalar rule itself)
+    if ev.any() or cg.any():  # apf.guard_all (safe, features 7 and 1): per vehicle, its pairs in pair order
         radius = Q["ds"] + np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
+        per_vehicle: dict[int, list[apf.Guard]] = {}
         for k in np.flatnonzero(ev | cg).tolist():
-            i = int(o[k])
-            if cg[k]:
-                tot_n[i], tot_e[i] = apf._no_closing((float(tot_n[i]), float(tot_e[i])),
-                                                     (float(rel_n[k]), float(rel_e[k])), float(d_true[k]))
-                continue
             it = apf.NeighborState(0, 0.0, 0.0, 0.0, float(nvn[k]), float(nve[k]), 0.0, 0.0)
-            tot_n[i], tot_e[i] = apf._guard((float(tot_n[i]), float(tot_e[i])), it,
-                                            (float(rel_n[k]), float(rel_e[k])), float(d_true[k]),
-                                            float(radius[k]), int(side[k]) if has_side[k] else 0, float(v_max[i]))
+            per_vehicle.setdefault(int(o[k]), []).append(
+                (it, (float(rel_n[k]), float(rel_e[k])), float(d_true[k]),
+                 None if cg[k] else float(radius[k]), int(side[k]) if has_side[k] and not cg[k] else 0))
+        for i, guards in per_vehicle.items():
+            tot_n[i], tot_e[i] = apf.guard_all((float(tot_n[i]), float(tot_e[i])), guards, float(v_max[i]))
     cn, ce, _ = _limit(tot_n, tot_e, A["stale_speed_m_s"])
     tot_n = np.where(caution, cn, tot_n)
     tot_e = np.where(caution, ce, tot_e)
