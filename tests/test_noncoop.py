@@ -1,8 +1,7 @@
 """The `safe` preset against vehicles that do not avoid (feature 7: `_evade` and its velocity
 obstacle guard `_guard`): no closing inside ds, no step into the intruder's track, a held side,
-and the Monte Carlo failures each class came from (configs/mc/worst/) as regression scenarios."""
+and the Monte Carlo failures each class came from (configs/scenarios/mc/) as regression scenarios."""
 
-import json
 import math
 from pathlib import Path
 
@@ -16,7 +15,6 @@ from apfd.sim import scenario
 from apfd.sim.cli import evaluate_pair, run_pair
 
 REPO = Path(__file__).resolve().parents[1]
-WORST = REPO / "configs/mc/worst"
 SAFE = make_params("safe")
 NORTH = Target(500.0, 0.0, -10.0)
 
@@ -100,22 +98,23 @@ def test_the_side_is_committed_inside_min_radius():
     held = ControllerMemory(sides=((7, -fresh, 0.0),))
     out = compute(me, [it], NORTH, SAFE, 100.0, held)
     assert out.memory.sides[0][1] == -fresh
-    far = intruder(-1.0, -70.0, 3.3, 4.4)  # outside min_radius_m the hold time applies
-    assert compute(me, [far], NORTH, SAFE, 100.0, held).memory.sides[0][1] != -fresh or True
 
 
-ENTRIES = {e["encounter"]: e for e in json.loads((WORST / "index.json").read_text())["encounters"]}
+# Each was a loss of separation of `safe` on main a2d38bb (min separation then, seed of the run);
+# the files are copies of what tools/safety_case wrote to configs/mc/worst/ that day, kept here
+# because that folder is rewritten by every report.
+MC_FAILURES = {1822: (2.79, 105609277), 1357: (4.196, 2310336098), 2066: (6.803, 3491073461)}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("encounter", [1822, 2066, 1357])
+@pytest.mark.parametrize("encounter", sorted(MC_FAILURES))
 def test_mc_failures_with_a_slow_non_avoiding_vehicle_keep_separation(encounter):
     # 1822: late side flip (crossing, intruder 1.03x); 2066: attraction across its track
     # (0.88x); 1357: 8 vehicles, one non-avoiding (1.34x). safe lost separation in all three.
-    e = ENTRIES[encounter]
-    scen = scenario.load(WORST / e["file"])
-    rep = evaluate_pair(scen, *run_pair(scen, e["seed"]))
-    assert e["min_sep_m"] < scen.separation_m  # it was a loss of separation
+    was_m, seed = MC_FAILURES[encounter]
+    scen = scenario.load(REPO / f"configs/scenarios/mc/e{encounter}.yaml")
+    rep = evaluate_pair(scen, *run_pair(scen, seed))
+    assert was_m < scen.separation_m  # it was a loss of separation
     assert rep.min_separation_m >= scen.separation_m
 
 
