@@ -126,12 +126,17 @@ class BeaconTransport:
             self._reading = on
 
     def _drain(self) -> None:
-        recvmsg = self._sock.recvmsg
         handle = self._on_datagram
         mono_s, wall_ns = time.monotonic(), time.time_ns()
+        # Read as they come (the reader armed): the drain's time is their arrival, and recv costs
+        # a third of recvmsg with its stamp (1.3 us a datagram: 3 % of a core in a 20 000/s flood).
+        stamped = not self._reading
         for _ in range(MAX_DATAGRAMS_PER_WAKE):
             try:
-                data, anc, _, _ = recvmsg(2048, 64)
+                if stamped:
+                    data, anc, _, _ = self._sock.recvmsg(2048, 64)
+                else:
+                    data, anc = self._sock.recv(2048), ()
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. an ICMP error queued for an earlier send
