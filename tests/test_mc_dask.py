@@ -5,6 +5,7 @@ with its address. Encounters are short pairs (seconds each); every process start
 killed at the end, also on failure."""
 
 import copy
+import json
 import os
 import signal
 import socket
@@ -63,8 +64,8 @@ def test_local_cluster_and_resume_give_the_serial_rows(model_path, serial_rows, 
     assert [r["to_fly"] for r in runs] == [N // 2, N - N // 2]
 
 
-def _apfd_mc(model_path, out, *extra):
-    return children.popen([sys.executable, "-m", "apfd.mc.cli", str(model_path), "--encounters", str(N), "--seed",
+def _apfd_mc(model_path, out, *extra, n=N):
+    return children.popen([sys.executable, "-m", "apfd.mc.cli", str(model_path), "--encounters", str(n), "--seed",
                            str(SEED), "--out", str(out), "--quiet", *extra], cwd=REPO, start_new_session=True,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -102,7 +103,10 @@ def _kill_group(proc) -> None:
 
 def test_ctrl_c_stops_the_workers_and_leaves_a_resumable_file(model_path, serial_rows, tmp_path):
     out = tmp_path / "int"
-    proc = _apfd_mc(model_path, out, "--workers", "2", "--batch", "1")
+    # Ten times the serial run's encounters: N of them finish in well under the 0.2 s between two
+    # looks at the file, so the interrupt would come after the end (exit 0, nothing to resume).
+    many = 10 * N
+    proc = _apfd_mc(model_path, out, "--workers", "2", "--batch", "1", n=many)
     try:
         _wait_rows(out / store.RESULTS, proc, 3)
         os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
@@ -116,8 +120,10 @@ def test_ctrl_c_stops_the_workers_and_leaves_a_resumable_file(model_path, serial
     finally:
         _kill_group(proc)
     assert store.read_run_records(out)[-1]["status"] == "interrupted"
-    assert mc(model_path, out, "--workers", "0", "--resume") == 0
-    assert store.canonical_rows(out / store.RESULTS) == serial_rows
+    assert mc(model_path, out, "--workers", "0", "--resume", n=many) == 0
+    rows = store.canonical_rows(out / store.RESULTS)
+    assert len(rows) == 3 * many
+    assert [r for r in rows if json.loads(r)["i"] < N] == serial_rows
 
 
 def _worker_pids(parent: int) -> list[int]:
