@@ -391,10 +391,7 @@ class Daemon:
         last_request_s = time.monotonic()
         schedule = Schedule(self._clock_origin_s, LINK_CHECK_S, after_s=AFTER_TICK_S)
         while True:
-            await schedule.wait()
-            now_s = time.monotonic()
-            schedule.skip_missed(now_s)
-            self.vehicle.refresh_telemetry()
+            _, now_s = await self._wake(schedule)
             if tel.connected and not was:
                 log.info("link_back")
                 last_request_s = now_s
@@ -481,10 +478,7 @@ class Daemon:
         schedule = Schedule(self._clock_origin_s, 1.0 / self.cfg.beacon.rate_hz, after_s=AFTER_TICK_S)
         tel = self.vehicle.telemetry
         while True:
-            await schedule.wait()
-            now_s = time.monotonic()
-            schedule.skip_missed(now_s)  # late (stalled loop): no burst to catch up
-            self.vehicle.refresh_telemetry()
+            _, now_s = await self._wake(schedule)
             # Beacon whenever our position is worth anything, whatever the state (also
             # degraded GPS: the beacon carries the error; also yielded to the pilot).
             snap = self._snapshot(now_s)  # one reading of the telemetry per beacon
@@ -537,11 +531,8 @@ class Daemon:
         period = 1.0 / self.cfg.apf.rate_hz
         schedule = Schedule(self._clock_origin_s, period)
         while True:
-            due_s = await schedule.wait()
-            now_s = time.monotonic()
+            due_s, now_s = await self._wake(schedule)
             lateness = now_s - due_s
-            schedule.skip_missed(now_s)  # skip missed ticks rather than bursting to catch up
-            self.vehicle.refresh_telemetry()  # what MAVSDK delivered since: this tick's telemetry
             if self.transport is not None:
                 self.transport.poll()  # the beacons that arrived since, with their arrival times
             self.ticks += 1
@@ -680,6 +671,16 @@ class Daemon:
             if event is Event.AIRBORNE_RESUME:
                 self.progress = self._load_progress()
                 log.info("resuming_mission", waypoint=self.progress.index)
+
+    async def _wake(self, schedule: "Schedule") -> tuple[float, float]:
+        """Sleep to ``schedule``'s next due time, skip what a stall made it miss (no burst to
+        catch up), and take in the telemetry MAVSDK delivered since: every periodic task starts
+        its turn so. Returns (due_s, now_s)."""
+        due_s = await schedule.wait()
+        now_s = time.monotonic()
+        schedule.skip_missed(now_s)
+        self.vehicle.refresh_telemetry()
+        return due_s, now_s
 
     def _all_counters(self) -> dict[str, int]:
         out = dict(self.counters)
