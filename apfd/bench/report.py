@@ -144,8 +144,9 @@ def targets(parts: dict[str, Any]) -> list[dict]:
     f = parts.get("fast")
     if f:
         r = max(f["rows"], key=lambda x: x["vehicles"])
-        add(f"(5) fast engine, {r['vehicles']} vehicles", ">= 10x real time (at 256)",
-            f"{r['real_time_factor']:.1f}x", r["real_time_factor"] >= 10 if r["vehicles"] >= 256 else None)
+        # Issue 13 moved the 10x target to a vectorised engine (5b); the scalar engine is its reference.
+        add(f"(5) fast engine (scalar reference), {r['vehicles']} vehicles", "none: the 10x target is (5b)'s",
+            f"{r['real_time_factor']:.1f}x", None)
     s = parts.get("stack")
     if s:
         extra = s.get("largest_passing_or_machine_bound", 0)
