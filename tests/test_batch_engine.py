@@ -62,8 +62,8 @@ def random_params(rng: random.Random) -> ApfParams:
     return ApfParams(**values)
 
 
-def random_case(rng: random.Random, vid: int):
-    params = random_params(rng)
+def random_case(rng: random.Random, vid: int, params: ApfParams | None = None):
+    params = params or random_params(rng)
     own = OwnState(rng.uniform(-50, 50), rng.uniform(-50, 50), -rng.uniform(5, 15),
                    rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-1, 1))
     wps = tuple(Target(rng.uniform(-300, 300), rng.uniform(-300, 300), -rng.uniform(5, 15))
@@ -125,10 +125,24 @@ def batch_inputs(cases):
             np.array([inp.memory.last_command[1] for inp in inputs]), nb)
 
 
-def test_commands_equal_tick_step_on_random_states():
+@pytest.mark.parametrize("shared", [False, True], ids=["own-params", "shared-params"])
+def test_commands_equal_tick_step_on_random_states(shared):
+    """Each state with its own random parameters, then all with one random set (a row the same
+    for every vehicle is read as one scalar: that path too)."""
     rng = random.Random(13)
-    cases = [random_case(rng, vid) for vid in range(600)]
-    args = batch_inputs(cases)
+    params = [random_params(rng) for _ in range(40)] if shared else [None]
+    cases = [random_case(rng, vid, params[vid % len(params)] if shared else None) for vid in range(600)]
+    if shared:  # 40 batches of 15 states, one parameter set each
+        for k in range(40):
+            part = [c for i, c in enumerate(cases) if i % 40 == k]
+            args = batch_inputs(part)
+            assert set(args[5].uniform) == set(args[5]._row)  # every row one scalar
+            _check_commands(part, args)
+        return
+    _check_commands(cases, batch_inputs(cases))
+
+
+def _check_commands(cases, args):
     out = batch.step_batch(*args)
     nb = args[-1]
     worst = 0.0

@@ -66,7 +66,6 @@ SUPPORTED_FIELDS = frozenset({
 })
 KIND_CODES = {"beacon": 0, "noncoop": 1, "adsb": 2}
 OWN_ROWS = ("n", "e", "d", "vn", "ve", "vd", "speed")  # the daemon's OwnState, and its speed
-_BCN_OWN_ROWS = [0, 1, 2, 3, 4, 6]  # what a beacon carries: n, e, d, vn, ve, speed
 
 
 class UnsupportedParams(ValueError):
@@ -178,7 +177,7 @@ def _hypot_below(x: np.ndarray, y: np.ndarray, bound: np.ndarray) -> np.ndarray:
     below = q < b2 * (1.0 - 1e-9)
     maybe = np.flatnonzero(~below & ~(q > b2 * (1.0 + 1e-9)))
     if len(maybe):
-        below[maybe] = hypot(x[maybe], y[maybe]) < bound[maybe]
+        below[maybe] = hypot(x[maybe], y[maybe]) < (bound[maybe] if np.ndim(bound) else bound)
     return below
 
 
@@ -200,13 +199,23 @@ def _pmax0(x: np.ndarray) -> np.ndarray:
 class Params:
     """The controller parameters of many vehicles: one row per ApfParams field (one column per
     vehicle), plus constants derived through :mod:`math` (cos of the tie-break angles). Two
-    matrices (floats, flags), so that selecting vehicles is two numpy calls."""
+    matrices (floats, flags), so that selecting vehicles is two numpy calls.
 
-    __slots__ = ("floats", "flags", "_row")
+    A row with the same value (the same bits) for every vehicle reads as that one numpy
+    scalar, here and in every ``take``: a swarm flies one preset, and a scalar spares the
+    controller a gather per row and tick (index such a row with :func:`_at`)."""
+
+    __slots__ = ("floats", "flags", "_row", "uniform")
     DERIVED = ("cos_front", "right_cos", "right_sin", "left_cos", "left_sin")
 
     def __init__(self, floats: np.ndarray, flags: np.ndarray, rows: dict[str, tuple[bool, int]]) -> None:
         self.floats, self.flags, self._row = floats, flags, rows
+        self.uniform: dict[str, np.generic] = {}
+        for name, (flag, i) in rows.items():
+            row = flags[i] if flag else floats[i]
+            bits = row if flag else row.view(np.int64)
+            if len(row) and (bits == bits[0]).all():
+                self.uniform[name] = row[0]
 
     @staticmethod
     def of(params: Sequence[ApfParams]) -> "Params":
@@ -229,7 +238,10 @@ class Params:
         return Params(np.array(fl, dtype=float).reshape(len(fl), len(params)),
                       np.array(fg, dtype=bool).reshape(len(fg), len(params)), rows)
 
-    def __getitem__(self, name: str) -> np.ndarray:
+    def __getitem__(self, name: str) -> np.ndarray | np.generic:
+        one = self.uniform.get(name)
+        if one is not None:
+            return one
         flag, i = self._row[name]
         return self.flags[i] if flag else self.floats[i]
 
@@ -246,14 +258,20 @@ class _Taken:
     def __init__(self, base: Params, idx: np.ndarray) -> None:
         self.base, self.idx, self._rows = base, idx, {}
 
-    def __getitem__(self, name: str) -> np.ndarray:
+    def __getitem__(self, name: str) -> np.ndarray | np.generic:
         row = self._rows.get(name)
         if row is None:
-            row = self._rows[name] = self.base[name][self.idx]
+            row = self.base[name]
+            row = self._rows[name] = row.take(self.idx) if isinstance(row, np.ndarray) else row
         return row
 
     def take(self, idx: np.ndarray) -> "_Taken":
         return _Taken(self.base, self.idx[idx])
+
+
+def _at(x: np.ndarray | np.generic, idx: np.ndarray) -> np.ndarray | np.generic:
+    """``x[idx]`` for a row of :class:`Params`; a uniform row (a scalar) is itself."""
+    return x.take(idx) if isinstance(x, np.ndarray) else x
 
 
 class Pairs(NamedTuple):
@@ -370,7 +388,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         dg = hypot(off_n, off_e)
         leaving = np.where(dg > COINCIDENT_M, (off_n * nb.vn + off_e * nb.ve) / dg, 0.0)
         prio = (nb.kind != 0) | (nb.sender_id < own_id[o])
-        occ = near_goal[o] & prio & ~vertical & (dg < yield_r[o]) & (leaving < apf.LEAVING_M_S)
+        occ = near_goal[o] & prio & ~vertical & (dg < _at(yield_r, o)) & (leaving < apf.LEAVING_M_S)
         if occ.any():  # per vehicle the nearest occupant (the first of equal gaps, as the scalar loop)
             k = np.flatnonzero(occ)
             away_n = on[o[k]] - nb.north_m[k]
@@ -380,8 +398,8 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             pick = first[np.r_[True, o[k][first][1:] != o[k][first][:-1]]]
             i, away_n, away_e, gap = o[k][pick], away_n[pick], away_e[pick], gap[pick]
             # apf._wait: Python's max(-half, min(half, x)), towards or away from the occupant
-            half = v_max[i] / 2.0
-            x = apf.WAIT_GAIN_1_S * (yield_r[i] + apf.RETREAT_M - gap)
+            half = _at(v_max, i) / 2.0
+            x = apf.WAIT_GAIN_1_S * (_at(yield_r, i) + apf.RETREAT_M - gap)
             x = np.where(x < half, x, half)
             x = np.where(x > -half, x, -half)
             apart_ = gap > COINCIDENT_M
@@ -456,7 +474,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         right1 = vr0 / norm
         miss = right0 * cpa0 + right1 * cpa1
         along = right0 * ovn[ok_] + right1 * ove[ok_]
-        vm_ = v_max[ok_]
+        vm_ = _at(v_max, ok_)
         push = mag[k]
         push = np.where(vm_ / 2.0 > push, vm_ / 2.0, push)  # Python's max(push, v_max / 2)
         g_r = _pmax0(vm_ - along)
@@ -466,12 +484,12 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         right_m = miss + g_r * t_cpa
         left_m = -miss + g_l * t_cpa
         c0, c1 = course_n[ok_], course_e[ok_]
-        want = np.where(np.abs(right_m - left_m) >= A["tie_break_miss_m"][ok_],
+        want = np.where(np.abs(right_m - left_m) >= _at(A["tie_break_miss_m"], ok_),
                         np.where(right_m > left_m, 1, -1),
                         np.where(np.abs(miss) > apf.EVADE_TIE_M, np.where(miss > 0.0, 1, -1),
                                  np.where(right1 * c0 - right0 * c1 >= 0.0, 1, -1))).astype(side.dtype)
-        held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < A["tie_break_hold_s"][ok_])
-                              | (d[k] < min_r[k]))  # committed inside min_radius_m
+        held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < _at(A["tie_break_hold_s"], ok_))
+                              | (d[k] < _at(min_r, k)))  # committed inside min_radius_m
         side[k] = np.where(held, side[k], want)
         since[k] = np.where(held, since[k], now[k])
         has_side[k] = True
@@ -483,7 +501,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         c0, c1 = course_n[ok_], course_e[ok_]
         cnorm = np.where(use_t, tdist, hypot(ovn, ove))[ok_]
         cos_b = (c0 * -dir_n[k] + c1 * -dir_e[k]) / cnorm
-        ahead = (cnorm > COINCIDENT_M) & (cos_b > P["cos_front"][ok_])
+        ahead = (cnorm > COINCIDENT_M) & (cos_b > _at(P["cos_front"], ok_))
         vr0 = ovn[ok_] - nvn[k]
         vr1 = ove[ok_] - nve[k]
         vr2 = vr0 * vr0 + vr1 * vr1
@@ -492,9 +510,9 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         cpa0 = rn + vr0 * t_cpa
         cpa1 = re + vr1 * t_cpa
         cross = c0 * cpa1 - c1 * cpa0
-        tie = (nb.kind[k] == 0) | _hypot_below(cpa0, cpa1, A["tie_break_miss_m"][ok_])
+        tie = (nb.kind[k] == 0) | _hypot_below(cpa0, cpa1, _at(A["tie_break_miss_m"], ok_))
         want = np.where(tie | (cross > 0), 1, -1)
-        turn_m_s = A["tie_break_coop_turn_m_s"][ok_]
+        turn_m_s = _at(A["tie_break_coop_turn_m_s"], ok_)
         coop = (nb.kind[k] == 0) & (turn_m_s > 0.0)
         if coop.any():  # apf._tie_break: an apfd vehicle is passed on the side its bearing turns to
             spin = rn * vr1 - re * vr0
@@ -502,13 +520,13 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             want_c = np.where(np.abs(spin) >= turn_m_s * d_true[k], np.where(spin < 0.0, 1, -1), kept)
             want = np.where(coop, want_c, want)
         want = np.where(ahead, want, 0).astype(side.dtype)
-        held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < A["tie_break_hold_s"][ok_]))
+        held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < _at(A["tie_break_hold_s"], ok_)))
         side[k] = np.where(held, side[k], want)
         since[k] = np.where(held, since[k], now[k])
         has_side[k] = True
         s = side[k]
-        c = np.where(s > 0, P["right_cos"][ok_], P["left_cos"][ok_])
-        sn = np.where(s > 0, P["right_sin"][ok_], P["left_sin"][ok_])
+        c = np.where(s > 0, _at(P["right_cos"], ok_), _at(P["left_cos"], ok_))
+        sn = np.where(s > 0, _at(P["right_sin"], ok_), _at(P["left_sin"], ok_))
         d0_, d1_ = dir_n[k], dir_e[k]
         turn = s != 0
         dir_n[k] = np.where(turn, d0_ * c - d1_ * sn, d0_)
@@ -536,7 +554,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
                 (it, (float(rel_n[k]), float(rel_e[k])), float(d_true[k]),
                  None if cg[k] else float(radius[k]), int(side[k]) if has_side[k] and not cg[k] else 0))
         for i, guards in per_vehicle.items():
-            tot_n[i], tot_e[i] = apf.guard_all((float(tot_n[i]), float(tot_e[i])), guards, float(v_max[i]))
+            tot_n[i], tot_e[i] = apf.guard_all((float(tot_n[i]), float(tot_e[i])), guards, float(_at(v_max, i)))
     cn, ce, _ = _limit(tot_n, tot_e, A["stale_speed_m_s"])
     tot_n = np.where(caution, cn, tot_n)
     tot_e = np.where(caution, ce, tot_e)
@@ -625,8 +643,9 @@ class _Fleet:
             self.info.append({"cutoff": cut_on, "delivery_radius_m": deliver_r, "limit_s": float(self.limit_s[g])})
         self.vehicles = vehicles
         cuts = [v.cutoff if v is not None else None for v in vehicles]
-        self.cut_m = np.array([[getattr(c, a) if c is not None else 0.0 for c in cuts]
-                               for a in ("base_m", "ttr_s", "margin_m", "predict_s")]).reshape(4, V)
+        self.cut_m = np.array([[getattr(c, a) if c is not None else 0.0 for a in ("base_m", "ttr_s", "margin_m",
+                                                                                  "predict_s")]
+                               for c in cuts]).reshape(V, 4)  # one row per vehicle: gathered by take
         self.cut_enabled = np.array([c is not None and c.enabled for c in cuts], dtype=bool)
         self.cut_closing = np.array([c is not None and c.closing for c in cuts], dtype=bool)
         present = np.array([v is not None for v in vehicles])
@@ -666,11 +685,13 @@ class _Fleet:
         self.landing = np.zeros(V, dtype=bool)
         self.t_landed = np.full(V, np.nan)
         # Telemetry (the daemon's OwnState) and the beacon contents.
-        self.own_m = np.zeros((7, V))  # rows: OWN_ROWS (one gather selects a vehicle's telemetry)
-        self.own = {k: self.own_m[i] for i, k in enumerate(OWN_ROWS)}
+        # One row per vehicle, columns OWN_ROWS: ``take(rows, axis=0)`` gathers whole rows at
+        # once, several times faster than fancy-indexing columns of a (7, V) matrix.
+        self.own_m = np.zeros((V, 7))
+        self.own = {k: self.own_m[:, i] for i, k in enumerate(OWN_ROWS)}
         self.seq = np.zeros(V, dtype=np.int64)
         # Controller: parameters, mission, memory.
-        pad = ApfParams()
+        pad = next(v.params for v in vehicles if v is not None)  # never ticks; keeps rows uniform
         self.P = Params.of([v.params if v is not None else pad for v in vehicles])
         w = max([len(v.plan.waypoints) for v in vehicles if v is not None] + [1])
         wp = np.zeros((3, V, w))
@@ -704,8 +725,8 @@ class _Fleet:
         # Beacons sent, by sender and sequence number (a ring long enough for any held entry).
         delay_max = max(float(d) for d in self.delay_steps) / fast.PHYSICS_HZ + fast.REORDER_DELAY_S[1]
         self.ring = int(2 ** math.ceil(math.log2((fast.NEIGHBOR_TIMEOUT_S + delay_max + 1.0) * fast.BEACON_HZ + 4)))
-        # (BCN_FIELDS, sender * ring + seq % ring): a gather of pairs gives contiguous rows
-        self.bcn = np.zeros((6, V * self.ring))
+        # Row sender * ring + seq % ring: the sender's own_m row (OWN_ROWS; vd unused) when it sent
+        self.bcn = np.zeros((V * self.ring, 7))
 
 
 def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | None = None,
@@ -811,19 +832,24 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         nonlocal ctr
         F.seq[senders] += 1
         slot = F.seq[senders] % F.ring
-        F.bcn[:, senders * F.ring + slot] = F.own_m[_BCN_OWN_ROWS][:, senders]
-        g = F.group[senders]
+        F.bcn[senders * F.ring + slot] = F.own_m.take(senders, axis=0)
+        g = F.group.take(senders)
         cnt_v["beacons_sent"][senders] += 1
-        # every (sender, receiver) of the same group, in the scalar engine's order
-        rcv = (g * size)[:, None] + np.arange(size)[None, :]
-        ok = F.receiver[rcv] & F.alive[rcv] & (rcv != senders[:, None])
-        dn = F.north_m[rcv] - F.north_m[senders][:, None]
-        de = F.east_m[rcv] - F.east_m[senders][:, None]
-        ok &= ~(F.cut_on[g][:, None] & (dn * dn + de * de > F.deliver_r2[g][:, None]))
-        i_s, j_r = np.nonzero(ok)  # row-major: by sender, then receiver
-        s, r, gg = senders[i_s], rcv[i_s, j_r], g[i_s]
-        if not len(s):
+        # every (sender, receiver slot) of the same group, in the scalar engine's order: one row
+        # of the group's vehicles per sender (row gathers; the receiver is g * size + slot)
+        ok = (F.receiver & F.alive).reshape(G, size).take(g, axis=0)
+        ok[np.arange(len(senders)), F.slot.take(senders)] = False  # not to itself
+        cut = F.cut_on.take(g)
+        if cut.any():
+            dn = F.north_m.reshape(G, size).take(g, axis=0) - F.north_m.take(senders)[:, None]
+            de = F.east_m.reshape(G, size).take(g, axis=0) - F.east_m.take(senders)[:, None]
+            ok &= ~(cut[:, None] & (dn * dn + de * de > F.deliver_r2.take(g)[:, None]))
+        f = ok.ravel().nonzero()[0]  # row-major: by sender, then receiver
+        if not len(f):
             return
+        i_s = f // size
+        s, gg = senders.take(i_s), g.take(i_s)
+        r = gg * size + (f - i_s * size)
         seq = F.seq[s]
         sid, rid = F.id[s], F.id[r]
         lossy = F.loss[gg] > 0
@@ -860,34 +886,45 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             due = due + extra
         order = ctr + np.arange(len(s))
         ctr += len(s)
+        # deliver() may skip its sort where no (receiver, sender) can be offered twice in a step:
+        # one send per sender and step, so only duplicates and reordering make that possible
+        twice = bool(dupe.any() or ro.any())
         if len(due) and due.min() == due.max():  # no delay or reordering in this batch: one due step
-            pending[int(due[0])].append((r, F.col_of[s], seq, order))
+            pending[int(due[0])].append((r, F.col_of.take(s), seq, order, twice))
             return
         for d in np.unique(due):
             m = due == d
-            pending[int(d)].append((r[m], F.col_of[s[m]], seq[m], order[m]))
+            pending[int(d)].append((r[m], F.col_of[s[m]], seq[m], order[m], twice))
 
     def deliver(k: int, t: float) -> None:
         items = pending.pop(k, None)
         if not items:
             return
-        r = np.concatenate([x[0] for x in items])
-        col = np.concatenate([x[1] for x in items])
-        seq = np.concatenate([x[2] for x in items])
-        order = np.concatenate([x[3] for x in items])
-        live = F.alive[r] & running[F.group[r]]
-        r, col, seq, order = r[live], col[live], seq[live], order[live]
+        if len(items) == 1:
+            r, col, seq, order, twice = items[0]
+        else:
+            r = np.concatenate([x[0] for x in items])
+            col = np.concatenate([x[1] for x in items])
+            seq = np.concatenate([x[2] for x in items])
+            order = np.concatenate([x[3] for x in items])
+            twice = any(x[4] for x in items)
+        live = F.alive.take(r) & running.take(F.group.take(r))
+        if not live.all():
+            r, col, seq, order = (x.compress(live) for x in (r, col, seq, order))
         if not len(r):
             return
         cnt_v["deliveries"] += np.bincount(r, minlength=V)
         # The common case: per (receiver, sender) the highest sequence number offered wins.
         flat = r * size + col
-        srt = np.lexsort((order, -seq, flat))  # per entry: highest seq first, then earliest offer
-        flat_s = flat[srt]
-        first = np.ones(len(flat_s), dtype=bool)
-        first[1:] = flat_s[1:] != flat_s[:-1]
-        best = srt[first]
-        bflat, bseq, border, br = flat[best], seq[best], order[best], r[best]
+        if twice:
+            srt = np.lexsort((order, -seq, flat))  # per entry: highest seq first, then earliest offer
+            flat_s = flat[srt]
+            first = np.ones(len(flat_s), dtype=bool)
+            first[1:] = flat_s[1:] != flat_s[:-1]
+            best = srt[first]
+            bflat, bseq, border, br = flat[best], seq[best], order[best], r[best]
+        else:  # every (receiver, sender) offered once
+            bflat, bseq, border, br = flat, seq, order, r
         held = F.held_seq.ravel()
         new = held[bflat] == 0
         need = np.bincount(br[new], minlength=V)
@@ -947,28 +984,36 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         av = F.avoid[tick]
         if av.any():
             rows = tick[av]
-            ri, cj = np.nonzero(F.held_seq[rows] > 0)  # row-major: by vehicle, then sender id
-            expired = F.rx_s[rows[ri], cj] < t - timeout
-            if expired.any():  # NeighborTable's expiry at the receiver's tick
-                F.held_seq[rows[ri[expired]], cj[expired]] = 0
-                F.entries -= np.bincount(rows[ri[expired]], minlength=V)
-                ri, cj = ri[~expired], cj[~expired]
-            owner = np.flatnonzero(av)[ri]
-            veh = rows[ri]
+            # Per (vehicle, sender column) as one flat index: 1-D nonzero and take are several
+            # times faster than their 2-D and fancy-index counterparts at these sizes.
+            held_r = F.held_seq.take(rows, axis=0).ravel()
+            f = (held_r > 0).nonzero()[0]  # row-major: by vehicle, then sender id
+            ri = f // size
+            cj = f - ri * size
+            veh = rows.take(ri)
             flat = veh * size + cj
-            snd = F.col_vehicle[F.group[veh], cj]
-            slot = F.held_seq.ravel()[flat] % F.ring
-            B = F.bcn[:, snd * F.ring + slot]  # BCN_FIELDS rows, one column per pair
-            bn, be, _, bvn, bve, bsp = B
-            keep = np.ones(len(flat), dtype=bool)
-            cut_enabled = F.cut_enabled[veh]
+            seq_h = held_r.take(f)
+            rx = F.rx_s.ravel().take(flat)
+            expired = rx < t - timeout
+            if expired.any():  # NeighborTable's expiry at the receiver's tick
+                F.held_seq.ravel()[flat[expired]] = 0
+                F.entries -= np.bincount(veh[expired], minlength=V)
+                live_ = ~expired
+                ri, cj, veh, flat, seq_h, rx = (x.compress(live_) for x in (ri, cj, veh, flat, seq_h, rx))
+            owner = av.nonzero()[0].take(ri)
+            snd = F.col_vehicle.ravel().take(F.group.take(veh) * size + cj)
+            B = F.bcn.take(snd * F.ring + seq_h % F.ring, axis=0)  # one row per pair: OWN_ROWS
+            keep = None
+            cut_enabled = F.cut_enabled.take(veh)
             if len(flat) and cut_enabled.any():
-                base, ttr, margin, pred = F.cut_m[:, veh]
-                closing = F.cut_closing[veh]
-                O = F.own_m[:, veh]
-                s_own = O[6]
-                dn = bn - O[0]
-                de = be - O[1]
+                C = F.cut_m.take(veh, axis=0)
+                base, ttr, margin, pred = C[:, 0], C[:, 1], C[:, 2], C[:, 3]
+                closing = F.cut_closing.take(veh)
+                O = F.own_m.take(veh, axis=0)
+                s_own = O[:, 6]
+                bsp = B[:, 6]
+                dn = B[:, 0] - O[:, 0]
+                de = B[:, 1] - O[:, 1]
                 d2 = dn * dn + de * de
 
                 def far(rel, m=slice(None)):  # fast._Cutoff.reach_m, elementwise; non-increasing in rel
@@ -981,32 +1026,33 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                     return d2[m] >= reach * reach
 
                 # |v_j - v_own| (math.hypot) only where sqrt(x*x + y*y), 1e-9 either side, leaves it open
-                rvn, rve = bvn - O[3], bve - O[4]
+                rvn, rve = B[:, 3] - O[:, 3], B[:, 4] - O[:, 4]
                 rel = np.sqrt(rvn * rvn + rve * rve)
                 is_far = far(rel * (1.0 + 1e-9))
-                near = np.flatnonzero(~is_far)
+                near = (~is_far).nonzero()[0]
                 maybe = near[far(rel[near] * (1.0 - 1e-9), near)]
                 if len(maybe):
                     is_far[maybe] = far(hypot(rvn[maybe], rve[maybe]), maybe)
-                mem_keep = F.has_side.ravel()[flat] | (F.gated_at.ravel()[flat] > -np.inf)
-                any_mem = F.mem_any[veh]
+                mem_keep = F.has_side.ravel().take(flat) | (F.gated_at.ravel().take(flat) > -np.inf)
+                any_mem = F.mem_any.take(veh)
                 keep = ~(cut_enabled & is_far & ~(any_mem & mem_keep))
-            n_cut = len(keep) - int(np.count_nonzero(keep))
+            n_cut = 0 if keep is None else len(keep) - int(np.count_nonzero(keep))
             if n_cut:
                 cnt_v["neighbors_cut"] += np.bincount(veh[~keep], minlength=V)
-                pairs_o, pflat, snd, B, veh = owner[keep], flat[keep], snd[keep], B[:, keep], veh[keep]
+                pairs_o, pflat, snd, veh, rx = (x.compress(keep) for x in (owner, flat, snd, veh, rx))
+                B = B.compress(keep, axis=0)
             else:
                 pairs_o, pflat = owner, flat
-            rx = F.rx_s.ravel()[pflat]
-            nb = Pairs(pairs_o, F.id[snd], B[0], B[1], B[2], B[3], B[4], _pmax0(t - rx),
-                       F.noncoop[snd].astype(np.int64), F.has_side.ravel()[pflat], F.side.ravel()[pflat],
-                       F.side_since.ravel()[pflat], F.gated_at.ravel()[pflat], B[5])
+            nb = Pairs(pairs_o, F.id.take(snd), B[:, 0], B[:, 1], B[:, 2], B[:, 3], B[:, 4], _pmax0(t - rx),
+                       F.noncoop.take(snd).astype(np.int64), F.has_side.ravel().take(pflat),
+                       F.side.ravel().take(pflat), F.side_since.ravel().take(pflat),
+                       F.gated_at.ravel().take(pflat), B[:, 6])
             cnt_v["neighbors_passed"] += np.bincount(veh, minlength=V)
         else:
             nb = Pairs(*([np.zeros(0, dtype=np.int64)] * 2 + [np.zeros(0)] * 6 + [np.zeros(0, dtype=np.int64)]
                          + [np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int8), np.zeros(0), np.zeros(0)]))
-        O = F.own_m[:5, tick]
-        out = step_batch(np.full(nt, t), Own(O[0], O[1], O[2], O[3], O[4]),
+        O = F.own_m.take(tick, axis=0)
+        out = step_batch(np.full(nt, t), Own(O[:, 0], O[:, 1], O[:, 2], O[:, 3], O[:, 4]),
                          F.id[tick], F.progress[tick],
                          Mission(F.plan.north_m[tick], F.plan.east_m[tick], F.plan.down_m[tick], F.plan.count[tick],
                                  F.plan.arrival_radius_m[tick]),
