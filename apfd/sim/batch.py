@@ -785,6 +785,10 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
     return out
 
 
+#: A track sample's fields (Track's arrays) and their types, as :func:`_run_many` records them.
+_TRACK_FIELDS = (("t_s", np.float64), ("north_m", np.float64), ("east_m", np.float64), ("down_m", np.float64),
+                 ("vn_m_s", np.float64), ("ve_m_s", np.float64), ("vd_m_s", np.float64), ("airborne", np.int8),
+                 ("wp_reached", np.intc))
 MIN_BATCH_RUNS = 16  # fewer runs of one size than this: the fast engine flies them (same tracks)
 HAND_OFF_RUNS = 4  # at most this many runs left: the fast engine finishes them
 HAND_OFF_TAIL = 2.0  # ... or under 2 % of the batch, this many times the median run's length
@@ -809,8 +813,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     remaining = np.bincount(F.group[flying], minlength=G)
     running = np.ones(G, dtype=bool)  # the group's loop still runs
     end_t = np.zeros(G)
-    samples: list[tuple[float, np.ndarray, tuple]] = []  # (t, vehicle indices, columns)
-    landed_samples: list[tuple[float, np.ndarray, tuple]] = []
+    # (vehicle indices, one row of TRACK_FIELDS per vehicle), in time order: the 10 Hz samples
+    # and the touchdown samples as they happen
+    samples: list[tuple[np.ndarray, np.ndarray]] = []
     pending: dict[int, list[tuple]] = defaultdict(list)
     ctr = 0  # creation order of deliveries (the scalar engine's offer order within a step)
     # model constants, through math as model.step computes them
@@ -1160,9 +1165,11 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         hit = np.flatnonzero(touch & land)
         return hit if idx is None else idx[hit]
 
-    def record(t: float, sel: np.ndarray, into: list) -> None:
-        into.append((t, sel, (F.north_m[sel], F.east_m[sel], F.down_m[sel], F.vn_m_s[sel], F.ve_m_s[sel],
-                              F.vd_m_s[sel], np.where(F.landed[sel], 0, 1), F.progress[sel].copy())))
+    def record(t: float, sel: np.ndarray) -> None:
+        # Rows, not columns: collecting them by vehicle at the end moves one row per sample.
+        samples.append((sel, np.stack((np.full(len(sel), t), F.north_m[sel], F.east_m[sel], F.down_m[sel],
+                                       F.vn_m_s[sel], F.ve_m_s[sel], F.vd_m_s[sel], ~F.landed[sel],
+                                       F.progress[sel]), axis=1)))
 
     telemetry(np.flatnonzero(F.present))
     k = -int(fast.WARMUP_S * fast.PHYSICS_HZ)
@@ -1174,7 +1181,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         t = k / fast.PHYSICS_HZ
         live = F.alive & running[F.group]
         if k >= 0 and k % fast.TRACK_STEPS == 0:
-            record(t, np.flatnonzero(live), samples)
+            record(t, np.flatnonzero(live))
         stop = running & ((remaining == 0) | (t >= F.limit_s))
         if hand_off and G > HAND_OFF_RUNS and k % fast.PHYSICS_HZ == 0 and t >= HAND_OFF_AFTER_S:
             n_run = int(running.sum())
@@ -1207,7 +1214,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             if len(down):
                 F.alive[down] = False
                 F.t_landed[down] = t_next
-                record(t_next, down, landed_samples)
+                record(t_next, down)
                 np.subtract.at(remaining, F.group[down], 1)
         k += 1
         if progress is not None and k % (10 * fast.PHYSICS_HZ) == 0:
@@ -1218,7 +1225,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                          f"{int(running.sum())}/{G} runs, {t_next / (now - wall0):.1f}x real time")
     for key, per_vehicle in cnt_v.items():
         cnt[key] = np.bincount(F.group, weights=per_vehicle, minlength=G).astype(np.int64)
-    out = _results(F, scenarios, seeds, samples, landed_samples, end_t, cnt, counters,
+    out = _results(F, scenarios, seeds, samples, end_t, cnt, counters,
                    (time.perf_counter() - wall0) / G)
     for g in np.flatnonzero(handed):
         res = fast.run(scenarios[g], seeds[g], max_time_s=float(F.limit_s[g]), cutoff=cutoff,
@@ -1228,29 +1235,26 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     return out
 
 
-def _results(F: _Fleet, scenarios, seeds, samples, landed_samples, end_t, cnt, counters, wall_each) -> list[RunResult]:
-    # Every record, in time order (the 10 Hz samples and the touchdown samples merged), then
-    # split by vehicle: a stable sort keeps each vehicle's records in time order.
-    allrec = sorted(samples + landed_samples, key=lambda x: x[0])
-    veh = np.concatenate([sel for _, sel, _ in allrec]) if allrec else np.zeros(0, dtype=np.int64)
-    t_s = np.concatenate([np.full(len(sel), t) for t, sel, _ in allrec]) if allrec else np.zeros(0)
-    cols = [np.concatenate([c[j] for _, _, c in allrec]) if allrec else np.zeros(0) for j in range(8)]
-    order = np.argsort(veh, kind="stable")
-    veh, t_s, cols = veh[order], t_s[order], [c[order] for c in cols]
-    bounds = np.searchsorted(veh, np.arange(len(F.id) + 1))
-    dtypes = ("d",) * 6 + ("b", "i")
-    np_types = {"d": np.float64, "b": np.int8, "i": np.intc}
+def _results(F: _Fleet, scenarios, seeds, samples, end_t, cnt, counters, wall_each) -> list[RunResult]:
+    # Every sample row moved once, to its vehicle's place: a vehicle's samples are laid out
+    # one after another in the order they were taken (``samples`` is in time order).
+    counts = np.bincount(np.concatenate([sel for sel, _ in samples]) if samples else np.zeros(0, dtype=np.int64),
+                         minlength=len(F.id))
+    first = np.cumsum(counts) - counts
+    taken = first.copy()  # per vehicle: where its next sample goes
+    by_vehicle = np.empty((int(counts.sum()), len(_TRACK_FIELDS)))
+    for sel, rows in samples:
+        by_vehicle[taken[sel]] = rows
+        taken[sel] += 1
     out = []
     for g, (scen, seed) in enumerate(zip(scenarios, seeds)):
         tracks = {}
         for i, spec in enumerate(scen.vehicles):
             v = g * F.size + i
             tr: Track = F.vehicles[v].track
-            a, b = bounds[v], bounds[v + 1]
-            tr.t_s.frombytes(t_s[a:b].tobytes())
-            for name, c, code in zip(("north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "airborne",
-                                      "wp_reached"), cols, dtypes):
-                getattr(tr, name).frombytes(c[a:b].astype(np_types[code]).tobytes())
+            cols = by_vehicle[first[v]:first[v] + counts[v]].T  # one vehicle's: small enough to stay in cache
+            for (name, dtype), c in zip(_TRACK_FIELDS, cols):
+                getattr(tr, name).frombytes(c.astype(dtype).tobytes())
             if not math.isnan(F.t_landed[v]):
                 tr.t_landed_s = float(F.t_landed[v])
             tracks[spec.id] = tr
