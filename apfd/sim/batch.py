@@ -606,6 +606,55 @@ def _sqrt_controller(error: np.ndarray, p: float, accel: float) -> np.ndarray:
     return np.where(error > linear, up, np.where(error < -linear, dn, error * p))
 
 
+def _prefill_templates(wanted: set[tuple[float, model.VehicleParams]]) -> None:
+    """``fast._airborne_template`` of every (altitude, parameters) in ``wanted`` that it does not
+    know yet, all at once: takeoff and settling are :func:`apfd.sim.model.step` in GUIDED
+    without a setpoint (horizontally at rest; vertically the sqrt controller towards
+    ``target_down_m``), the same operations elementwise, so the same bits. Few missing: the
+    scalar loop itself (cheaper than a vector loop's fixed cost per step)."""
+    by_params: dict[model.VehicleParams, list[float]] = defaultdict(list)
+    for alt, p in wanted:
+        if (alt, p) not in fast.TEMPLATES:
+            by_params[p].append(alt)
+    for p, alts in by_params.items():
+        if len(alts) < _VECTOR_TEMPLATES_FROM:
+            continue  # fast._airborne_template computes them as they come
+        s0 = [fast.takeoff_state(a) for a in alts]
+        if any(s.north_m or s.east_m or s.vn_m_s or s.ve_m_s or s.vd_m_s or s.down_m or not s.taking_off
+               or s.guided_velocity or s.mode != Mode.GUIDED for s in s0):
+            raise RuntimeError("takeoff_state is not a vehicle at rest on the ground taking off in GUIDED")
+        n = len(alts)
+        target = np.array([s.target_down_m for s in s0])
+        down, vd = np.zeros(n), np.zeros(n)
+        phase = np.array([s.phase_s for s in s0])
+        taking = np.ones(n, dtype=bool)
+        held = np.zeros(n, dtype=np.int64)
+        odd = np.zeros(n, dtype=bool)  # a touchdown branch: left to the scalar loop
+        dt, up, dn, acc_z = fast.DT_S, p.PILOT_SPEED_UP_M_S, p.WPNAV_SPEED_DN_M_S, p.WPNAV_ACCEL_Z_M_S2
+        z = 1.0 - math.exp(-dt / p.vel_z_tc_s)
+        for _ in range(fast.TAKEOFF_MAX_STEPS + fast.HOLD_STEPS):
+            go = (taking | (held < fast.HOLD_STEPS)) & ~odd  # the scalar loop's steps
+            if not go.any():
+                break
+            vd_t = _sqrt_controller(target - down, p.PSC_POSZ_P, acc_z)
+            vd_t = np.where(vd_t < -up, -up, np.where(vd_t > dn, dn, vd_t))
+            az = (vd_t - vd) * z / dt
+            az = np.where(az > acc_z, acc_z, np.where(az < -acc_z, -acc_z, az))
+            vd_n = vd + az * dt
+            down_n = down + 0.5 * (vd + vd_n) * dt
+            odd |= go & (down_n >= 0.0) & (vd_n >= 0.0)
+            held += go & ~taking
+            taking = np.where(go, taking & ~(target - down_n > -0.1), taking)
+            down, vd, phase = np.where(go, down_n, down), np.where(go, vd_n, vd), np.where(go, phase + dt, phase)
+        for i, (a, s) in enumerate(zip(alts, s0)):
+            if not (odd[i] or taking[i]):
+                fast.remember_template(a, p, dataclasses.replace(s, down_m=float(down[i]), vd_m_s=float(vd[i]),
+                                                                 taking_off=False, phase_s=float(phase[i])))
+
+
+_VECTOR_TEMPLATES_FROM = 48  # fewer missing than this: the scalar loop (measured: crossover ~32 at 35 m)
+
+
 class _Fleet:
     """Every vehicle of every group as arrays (index = group * size + slot, scenario order)."""
 
@@ -627,6 +676,7 @@ class _Fleet:
         self.deliver_r2 = np.full(g_n, np.inf)
         self.cut_on = np.zeros(g_n, dtype=bool)
         self.info = []
+        _prefill_templates({(scen.start_altitude_for(spec), vparams) for scen in scenarios for spec in scen.vehicles})
         for g, (scen, seed) in enumerate(zip(scenarios, seeds)):
             f = scen.faults
             limit = max_time_s[g] if isinstance(max_time_s, (list, tuple)) else max_time_s

@@ -50,7 +50,6 @@ import math
 import random
 import time
 from collections import defaultdict
-from functools import lru_cache
 from typing import Callable, NamedTuple
 
 from apfd.core import apf, tick
@@ -232,23 +231,46 @@ def _delivery_radius_m(reach_max_m: float, speed_bound: float, gps_error_m: floa
 # --------------------------------------------------------------------------------------
 # Vehicles
 
-@lru_cache(maxsize=8)
-def _airborne_template(altitude_m: float, params: model.VehicleParams) -> model.VehicleState:
-    """A vehicle at (0, 0) after GUIDED, arm, takeoff to ``altitude_m`` and a settled hover."""
-    s = model.initial_state(0.0, 0.0, mode=Mode.GUIDED)
-    s = model.arm(s).state
-    res = model.takeoff(s, altitude_m)
+#: Airborne templates by (takeoff altitude, vehicle parameters). The Monte Carlo's altitudes
+#: are drawn per encounter, and every preset flies the same ones: a bounded dict (oldest out)
+#: that the batch engine also fills, computing all of a batch's templates at once.
+TEMPLATES: dict[tuple[float, model.VehicleParams], model.VehicleState] = {}
+TEMPLATES_MAX = 4096
+
+
+def remember_template(altitude_m: float, params: model.VehicleParams, state: model.VehicleState) -> None:
+    TEMPLATES[(altitude_m, params)] = state
+    if len(TEMPLATES) > TEMPLATES_MAX:
+        del TEMPLATES[next(iter(TEMPLATES))]
+
+
+def takeoff_state(altitude_m: float) -> model.VehicleState:
+    """A vehicle at (0, 0), GUIDED and armed, just told to take off to ``altitude_m``."""
+    res = model.takeoff(model.arm(model.initial_state(0.0, 0.0, mode=Mode.GUIDED)).state, altitude_m)
     if not res.accepted:
         raise ValueError(f"takeoff refused: {res.refused}")
-    s = res.state
-    for _ in range(int(600 * PHYSICS_HZ)):
+    return res.state
+
+
+TAKEOFF_MAX_STEPS = int(600 * PHYSICS_HZ)
+HOLD_STEPS = int(HOLD_AFTER_TAKEOFF_S * PHYSICS_HZ)
+
+
+def _airborne_template(altitude_m: float, params: model.VehicleParams) -> model.VehicleState:
+    """A vehicle at (0, 0) after GUIDED, arm, takeoff to ``altitude_m`` and a settled hover."""
+    s = TEMPLATES.get((altitude_m, params))
+    if s is not None:
+        return s
+    s = takeoff_state(altitude_m)
+    for _ in range(TAKEOFF_MAX_STEPS):
         if not s.taking_off:
             break
         s = model.step(s, params, DT_S)
     else:
         raise RuntimeError("takeoff did not complete in 600 s")
-    for _ in range(int(HOLD_AFTER_TAKEOFF_S * PHYSICS_HZ)):
+    for _ in range(HOLD_STEPS):
         s = model.step(s, params, DT_S)
+    remember_template(altitude_m, params, s)
     return s
 
 
