@@ -36,7 +36,9 @@ parameters it was not reviewed for (:data:`SUPPORTED_FIELDS`) rather than ignore
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import functools
 import math
 import time
 from collections import defaultdict
@@ -806,6 +808,7 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
     if len(scenarios) != len(seeds):
         raise ValueError("one seed per scenario")
     check_params()
+    _keep_freed_memory()
     if isinstance(max_time_s, (list, tuple)):
         if len(max_time_s) != len(scenarios):
             raise ValueError("one max_time_s per scenario")
@@ -833,6 +836,24 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
             for i, r in zip(idx, part):
                 out[i] = r
     return out
+
+
+@functools.cache
+def _keep_freed_memory() -> None:
+    """Let glibc's malloc keep freed memory for reuse (this process, from now on).
+
+    A step allocates and frees a few MB of numpy temporaries; by default glibc hands the top
+    of the heap back to the kernel whenever 128 kB of it are free, and maps arrays above a
+    threshold afresh, so the next step page-faults that memory in again: 2.75 million minor
+    faults and 4.5-5 s of system time in the 256-vehicle circle's 27 s (measured). Keeping
+    up to 128 MB (arrays under 32 MB from the heap) cuts that to 0.3 s. Elsewhere (no
+    glibc) nothing changes."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt(-3, 32 << 20)  # M_MMAP_THRESHOLD
+    mallopt(-1, 128 << 20)  # M_TRIM_THRESHOLD
 
 
 #: A track sample's fields (Track's arrays) and their types, as :func:`_run_many` records them.
