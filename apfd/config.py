@@ -148,6 +148,7 @@ APF_PARAMS: dict[str, Range | None] = {
     "tie_break_miss_m": non_negative(100.0, "m"),
     "tie_break_coop_turn_m_s": non_negative(20.0, "m/s"),
     "coop_guard_m": non_negative(200.0, "m"),
+    "coop_brake_m_s2": non_negative(20.0, "m/s^2, 0 = off"),
     "tie_break_hold_s": non_negative(60.0, "s"),
     "closing_gate": None,
     "gate_hold_s": non_negative(60.0, "s"),

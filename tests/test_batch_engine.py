@@ -313,3 +313,33 @@ def test_three_non_avoiders_guarded_together_match_the_fast_engine(monkeypatch):
     fast_rows = strip(runner.run_batch(m, 2026, jobs, "fast"))
     assert any(fired)  # the joint rule was exercised
     assert strip(runner.run_batch(m, 2026, jobs, "batch")) == fast_rows
+
+
+@pytest.mark.slow
+def test_braking_room_and_non_avoiders_first_match_the_fast_engine(monkeypatch):
+    """apf.compute's braking room before coop_guard_m (MC encounter 13109, 6 apfd vehicles) and a
+    non-avoider's guard going before it (2499, 8 vehicles, one non-avoider) on the batch engine
+    give the fast engine's rows."""
+    from apfd.core import apf
+    from apfd.mc import model as mc_model, runner, store
+
+    monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
+    monkeypatch.setattr(batch, "HAND_OFF_RUNS", 0)
+    monkeypatch.setattr(batch, "HAND_OFF_TAIL", math.inf)
+    roomy = []
+    real = apf.guard_all
+
+    def spy(command, guards, v_max):
+        roomy.append(any(g[3] is None and g[5] > 0.0 for g in guards))
+        return real(command, guards, v_max)
+
+    monkeypatch.setattr(apf, "guard_all", spy)
+    m = mc_model.load(REPO / "configs/mc/default.yaml")
+    jobs = [(13109, ("off", "safe"), None), (2499, ("off", "safe"), None)]
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k not in store.TIMING_FIELDS} for r in rows]
+
+    fast_rows = strip(runner.run_batch(m, 2026, jobs, "fast"))
+    assert any(roomy)  # the braking room was exercised
+    assert strip(runner.run_batch(m, 2026, jobs, "batch")) == fast_rows

@@ -403,9 +403,10 @@ def assert_safe_command(params: ApfParams, own: OwnState, nb: NeighborState, tar
         slide = 1 - math.cos(math.radians(angle)) if params.tie_break else 0.0
         if params.evade_noncoop and nb.kind != "beacon":
             slide = 0.0  # feature 7's guard: no closing at all on a vehicle that does not avoid
-        gap = horizontal - params.gps_margin_m
-        if nb.kind == "beacon" and gap < params.coop_guard_m:
-            slide = 0.0  # feature 1's guard: no closing on an apfd vehicle close in
+        gap = max(horizontal - params.gps_margin_m, apf.COINCIDENT_M)
+        room = apf.coop_closing_max_m_s(gap, params.coop_guard_m, params.coop_brake_m_s2, params.v_max)
+        if nb.kind == "beacon" and room is not None:  # feature 1's guard: no closing close in, braking room beyond
+            slide = min(slide, room / params.v_max)
         assert towards <= params.v_max * slide + 1e-6 * params.v_max, (towards, term)
 
 

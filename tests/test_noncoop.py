@@ -137,9 +137,9 @@ def test_three_non_avoiders_are_guarded_together_not_one_after_the_other():
     # velocity that keeps out of all three is found.
     me = own(vn=0.0)
     them = (intruder(27.3, -9.3, 4.0, 3.4), intruder(-20.8, 43.4, -2.5, -3.2), intruder(22.2, -20.6, 0.2, 1.1))
-    guards = [(x, (-x.north_m, -x.east_m), math.hypot(x.north_m, x.east_m), 17.0, 0) for x in them]
+    guards = [(x, (-x.north_m, -x.east_m), math.hypot(x.north_m, x.east_m), 17.0, 0, 0.0) for x in them]
     in_turn = (SAFE.v_max, 0.0)
-    for x, rel, d, radius, side in guards:
+    for x, rel, d, radius, side, _ in guards:
         in_turn = apf._guard(in_turn, x, rel, d, radius, side, SAFE.v_max)
     assert min(miss_m(apf.VelocityCommand(*in_turn, 0.0), me, x) for x in them) < 17.0 - 1.0  # the defect
     both = apf.guard_all((SAFE.v_max, 0.0), guards, SAFE.v_max)

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from apfd.core import tick
+from apfd.core import apf, tick
 from apfd.core.apf import RETREAT_M, ControllerMemory, Target, compute
 from apfd.core.mission import Mission, Progress
 from apfd.core.presets import make_params
@@ -107,11 +107,49 @@ def test_close_in_the_command_does_not_close_on_an_apfd_vehicle():
     assert closing(off) > 0.5
     assert closing(on) == pytest.approx(0.0, abs=1e-9)
     assert math.hypot(on.vn_m_s, on.ve_m_s) > 0.5  # across the line of sight it still moves
-    # Farther than coop_guard_m (distance less the GPS margin): no guard.
+    # Farther than coop_guard_m (distance less the GPS margin): no guard (but the braking room's).
     farther = nb(sid=2, n=21.0, e=-21.0, vn=0.0, ve=0.0)
-    p = dataclasses.replace(SAFE, accel_limit_m_s2=0.0)
+    p = dataclasses.replace(SAFE, accel_limit_m_s2=0.0, coop_brake_m_s2=0.0)
     assert compute(me, [farther, far], target, p).command == \
         compute(me, [farther, far], target, dataclasses.replace(p, coop_guard_m=0.0)).command
+
+
+def test_beyond_the_guard_the_command_closes_no_faster_than_braking_stops_at_it():
+    """Feature 1's braking room: beyond coop_guard_m the command closes on an apfd vehicle no
+    faster than sqrt(coop_brake_m_s2 x the distance left to it), so both stop by coop_guard_m
+    (MC encounters 13109 and 14276: pressed together by a crowd at 6.6 and 8.4 m/s from 24 m,
+    13.2 m and 14.7 m); nothing at all beyond what v_max needs."""
+    p = dataclasses.replace(SAFE, accel_limit_m_s2=0.0)
+    me = own(vn=0.0)
+    target = Target(100.0, -100.0, -10.0)
+    far = nb(sid=3, n=-25.0, e=25.0, vn=0.0, ve=0.0)
+    for gap_m in (3.0, 12.0, 18.0):  # distance less the GPS margin, beyond coop_guard_m (gated in)
+        d = p.coop_guard_m + gap_m + p.gps_margin_m
+        near = nb(sid=2, n=d / math.sqrt(2.0), e=-d / math.sqrt(2.0), vn=0.0, ve=0.0)
+        closing = lambda c: (c.vn_m_s - c.ve_m_s) / math.sqrt(2.0)
+        limit_m_s = math.sqrt(p.coop_brake_m_s2 * gap_m)
+        unbraked = compute(me, [near, far], target, dataclasses.replace(p, coop_brake_m_s2=0.0)).command
+        braked = compute(me, [near, far], target, p).command
+        assert closing(unbraked) > limit_m_s + 0.5  # the hole: full closing beyond the guard
+        assert closing(braked) == pytest.approx(limit_m_s, abs=1e-9)
+    assert apf.coop_closing_max_m_s(19.0, 20.0, 1.5, 10.0) == 0.0  # inside the guard: no closing
+    assert apf.coop_closing_max_m_s(20.0 + 100.0 / 1.5, 20.0, 1.5, 10.0) is None  # v_max is room enough
+    assert apf.coop_closing_max_m_s(30.0, 20.0, 0.0, 10.0) is None  # off: the guard alone
+
+
+def test_a_non_avoiders_guard_goes_before_an_apfd_vehicles_braking_room():
+    """A vehicle between a non-avoider and an apfd vehicle steps away from the non-avoider even
+    towards the apfd vehicle's braking room (held to it, MC encounter 2499 met the non-avoider
+    at 11.1 m); inside coop_guard_m it still does not close."""
+    p = dataclasses.replace(SAFE, accel_limit_m_s2=0.0)
+    me = own(vn=0.0)
+    it = nb(sid=3, n=-17.0, e=1.0, vn=6.0, ve=0.0, kind="noncoop")  # coming at us from behind
+    coop = nb(sid=2, n=30.0, e=0.0, vn=0.0, ve=0.0)  # 25 m less the GPS margin: braking room
+    cmd = compute(me, [it, coop], NORTH, p).command
+    assert cmd == compute(me, [it, coop], NORTH, dataclasses.replace(p, coop_brake_m_s2=0.0)).command
+    assert cmd.vn_m_s > math.sqrt(p.coop_brake_m_s2 * 5.0) + 1.0  # closes faster than the room allows
+    close = nb(sid=2, n=22.0, e=0.0, vn=0.0, ve=0.0)  # within coop_guard_m
+    assert compute(me, [it, close], NORTH, p).command.vn_m_s <= 1e-9
 
 
 def test_non_cooperative_vehicle_is_passed_on_the_side_away_from_its_track():
@@ -391,9 +429,12 @@ def _fly_mc(name, *overrides):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name,hole", [("e8632", ("apf.coop_guard_m=0",)),
-                                       ("e6358", ("apf.coop_guard_m=0", "apf.tie_break_coop_turn_m_s=0"))])
+                                       ("e6358", ("apf.coop_guard_m=0", "apf.tie_break_coop_turn_m_s=0")),
+                                       ("e13109", ("apf.coop_brake_m_s2=0",)),
+                                       ("e14276", ("apf.coop_brake_m_s2=0",))])
 def test_regression_mc_crowds_keep_separation(name, hole):
-    """Issue 15: two 8-vehicle cooperative crowds of the Monte Carlo (14.1 m and 6.7 m on a2d38bb)."""
+    """Issue 15: cooperative crowds of the Monte Carlo: two of 8 vehicles (14.1 m and 6.7 m on
+    a2d38bb), two of 6 (13.2 m and 14.7 m on 0699b27)."""
     rep = _fly_mc(name)
     assert not rep.loss_of_separation and not rep.deadlock, rep.min_separation_m
     assert _fly_mc(name, *hole).loss_of_separation  # without the features the hole is still there

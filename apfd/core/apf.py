@@ -53,6 +53,7 @@ class ApfParams:
     tie_break_miss_m: float = 2.0  # predicted miss below this is a tie: give way to the right
     tie_break_hold_s: float = 5.0  # hysteresis: a chosen side is kept at least this long
     coop_guard_m: float = 0.0  # 1. no closing on an apfd vehicle within this (distance less the GPS margin; 0 = off)
+    coop_brake_m_s2: float = 0.0  # 1. beyond coop_guard_m, close on it no faster than braking at this stops at it (0 = off)
     tie_break_coop_turn_m_s: float = 0.0  # 1. an apfd vehicle whose bearing turns this fast (m/s across) is passed on that side (0 = off)
     closing_gate: bool = False  # 2. gate on max(neighbour speed, closing speed)
     gate_hold_s: float = 0.0  # 2. once gated in, stay gated in this long (0 = off)
@@ -314,9 +315,9 @@ def compute(
     caution_r, stale_after = params.stale_caution_radius_m, params.stale_after_s
     min_radius, hold_s, alpha = params.min_radius_m, params.gate_hold_s, params.alpha
     tie_break, fade_m, evade = params.tie_break, params.gate_fade_m, params.evade_noncoop
-    coop_guard_m = params.coop_guard_m
+    coop_guard_m, coop_brake = params.coop_guard_m, params.coop_brake_m_s2
     hypot = math.hypot
-    guards: list[tuple[NeighborState, tuple[float, float], float, bool | None]] = []  # features 7 and 1 (None)
+    guards: list[tuple[NeighborState, tuple[float, float], float, bool | None, float]] = []  # features 7 and 1 (None)
     for n in neighbors:
         sid = n.sender_id
         if vertical_m > 0.0 and abs(n.down_m - od) > vertical_m:
@@ -363,11 +364,13 @@ def compute(
             direction = _coincident_direction(to_target, own_id)
         if evade and n.kind != "beacon":
             direction = _evade(direction, magnitude, to_target, n, own, rel, sides, now_s, params, d < min_radius)
-            guards.append((n, rel, d_true, adsb))
+            guards.append((n, rel, d_true, adsb, 0.0))
         elif tie_break:
             direction = _tie_break(direction, to_target, n, own, rel, sides, now_s, params)
-        if d < coop_guard_m and n.kind == "beacon":
-            guards.append((n, rel, d_true, None))
+        if n.kind == "beacon":
+            closing_max = coop_closing_max_m_s(d, coop_guard_m, coop_brake, v_max)
+            if closing_max is not None:
+                guards.append((n, rel, d_true, None, closing_max))
         if reason != "gate_hold":
             gated_at[sid] = now_s
         rep = (direction[0] * magnitude, direction[1] * magnitude)
@@ -378,9 +381,14 @@ def compute(
     repulsion, repulsion_clipped = limit((rep_n, rep_e), v_max)
     total, command_clipped = limit((attraction[0] + repulsion[0], attraction[1] + repulsion[1]), v_max)
     if guards:
+        if any(adsb is not None for _, _, _, adsb, _ in guards):
+            # A non-avoider's guard goes before an apfd vehicle's braking room (which the other
+            # vehicle keeps too): held to it, an MC vehicle between the two met the non-avoider.
+            guards = [g for g in guards if g[3] is not None or g[4] <= 0.0]
         total = guard_all(total, [(n, rel, d_true, None if adsb is None else
                                    params.ds + (adsb_margin if adsb else gps_margin),
-                                   sides.get(n.sender_id, (0, 0.0))[0]) for n, rel, d_true, adsb in guards], v_max)
+                                   sides.get(n.sender_id, (0, 0.0))[0], closing_max)
+                                  for n, rel, d_true, adsb, closing_max in guards], v_max)
 
     if caution:
         total, _ = limit(total, params.stale_speed_m_s)
@@ -525,25 +533,47 @@ def _evade(direction: tuple[float, float], push_m_s: float, to_target: tuple[flo
     return (side * right_n, side * right_e)
 
 
-def _no_closing(command: tuple[float, float], rel: tuple[float, float], distance_m: float) -> tuple[float, float]:
-    """Safe preset, feature 1: the command does not close on an apfd vehicle within ``coop_guard_m``.
+def coop_closing_max_m_s(d: float, guard_m: float, brake_m_s2: float, v_max: float) -> float | None:
+    """Safe preset, feature 1: how fast the command may close on an apfd vehicle ``d`` away
+    (distance less the GPS margin), or None: no limit.
+
+    Nothing within ``guard_m``. Beyond it, what braking at ``brake_m_s2`` stops within the
+    distance left to ``guard_m``, both vehicles braking (each closes by ``v**2 / (2 a)``, the
+    pair by twice that): ``sqrt(a (d - guard_m))``. Stopping only at ``guard_m`` was too late for
+    a crowd that pressed two vehicles together at speed: MC encounters closed at 6.6 m/s and
+    8.4 m/s from 24 m and came within 13.2 m and 14.7 m."""
+    if d < guard_m:
+        return 0.0
+    if brake_m_s2 > 0.0:
+        closing_max = math.sqrt(brake_m_s2 * (d - guard_m))
+        if closing_max < v_max:
+            return closing_max
+    return None
+
+
+def _no_closing(command: tuple[float, float], rel: tuple[float, float], distance_m: float,
+                closing_max_m_s: float) -> tuple[float, float]:
+    """Safe preset, feature 1: the command closes on an apfd vehicle close in no faster than
+    ``closing_max_m_s`` (:func:`coop_closing_max_m_s`: 0 within ``coop_guard_m``).
 
     Repulsion is summed with the attraction and the sum limited to ``v_max``: in a crowd the
     repulsion of several neighbours is clipped, and an attraction towards one of them keeps
     part of its pull (an 8-vehicle MC encounter closed at 3.8 m/s from 23 m to 14 m). Close
-    in, the part of the command towards the neighbour is removed; the other vehicle does the
-    same, so the pair stops closing whatever the sum was. Across the line of sight the
-    command is kept: the vehicles still pass each other."""
+    in, the part of the command towards the neighbour beyond that speed is removed; the other
+    vehicle does the same, so the pair stops closing whatever the sum was. Across the line of
+    sight the command is kept: the vehicles still pass each other."""
     if distance_m <= COINCIDENT_M:
         return command
     un, ue = rel[0] / distance_m, rel[1] / distance_m  # from it to us
     away = command[0] * un + command[1] * ue
-    if away >= 0.0:
+    if away >= -closing_max_m_s:
         return command
-    return (command[0] - away * un, command[1] - away * ue)
+    cut = away + closing_max_m_s
+    return (command[0] - cut * un, command[1] - cut * ue)
 
 
-Guard = tuple[NeighborState, tuple[float, float], float, float | None, int]  # n, rel, distance, radius (None: apfd), side
+# n, rel, distance, radius (None: apfd), side, the apfd vehicle's closing_max_m_s (unused for a non-avoider)
+Guard = tuple[NeighborState, tuple[float, float], float, float | None, int, float]
 
 
 def guard_all(command: tuple[float, float], guards: list[Guard], v_max: float) -> tuple[float, float]:
@@ -560,9 +590,9 @@ def guard_all(command: tuple[float, float], guards: list[Guard], v_max: float) -
     got worse than better (a new loss at 14.6 m, after a slow vehicle stopped on a track).
     """
     total = command
-    for n, rel, distance_m, radius_m, side in guards:
+    for n, rel, distance_m, radius_m, side, closing_max in guards:
         if radius_m is None:
-            total = _no_closing(total, rel, distance_m)
+            total = _no_closing(total, rel, distance_m, closing_max)
         else:
             total = _guard(total, n, rel, distance_m, radius_m, side, v_max)
     if sum(g[3] is not None for g in guards) < JOINT_MIN_NONCOOP:
@@ -571,13 +601,10 @@ def guard_all(command: tuple[float, float], guards: list[Guard], v_max: float) -
     if worst <= JOINT_SLACK_M_S:
         return total
     candidates = [command]
-    for n, rel, distance_m, radius_m, side in guards:
-        candidates.append(_no_closing(command, rel, distance_m) if radius_m is None
+    for n, rel, distance_m, radius_m, side, closing_max in guards:
+        candidates.append(_no_closing(command, rel, distance_m, closing_max) if radius_m is None
                           else _guard(command, n, rel, distance_m, radius_m, side, v_max))
-    for k in range(ESCAPE_DIRECTIONS):
-        a = 2.0 * math.pi * k / ESCAPE_DIRECTIONS
-        for f in (1.0, 2.0 / 3.0, 1.0 / 3.0):
-            candidates.append((f * v_max * math.cos(a), f * v_max * math.sin(a)))
+    candidates += _headings(v_max, (1.0, 2.0 / 3.0, 1.0 / 3.0))
     candidates.append((0.0, 0.0))
     best, best_score, best_gap = total, worst - JOINT_SLACK_M_S, 0.0  # the sequential answer unless clearly beaten
     for c in candidates:
@@ -596,16 +623,16 @@ COOP_WEIGHT = 1.0  # guard_all: per m/s of closing on a close apfd vehicle
 
 def _shortfall(c: tuple[float, float], g: Guard) -> float:
     """How much velocity ``c`` breaks guard ``g``: its closing speed on a close apfd vehicle
-    (x ``COOP_WEIGHT`` per m/s); inside a non-avoider's radius, backing off slower than it comes
+    beyond the guard's ``closing_max_m_s`` (x ``COOP_WEIGHT`` per m/s); inside a non-avoider's radius, backing off slower than it comes
     (x10 per m/s); outside, the metres its closest approach misses the radius by, in full within
     ``JOINT_NEAR_M`` of the radius and less the farther it is now."""
-    n, rel, distance_m, radius_m, _ = g
+    n, rel, distance_m, radius_m, _, closing_max = g
     if distance_m <= COINCIDENT_M:
         return 0.0
     un, ue = rel[0] / distance_m, rel[1] / distance_m  # from it to us
     if radius_m is None:
-        away = c[0] * un + c[1] * ue
-        return -away * COOP_WEIGHT if away < 0.0 else 0.0
+        excess = -(c[0] * un + c[1] * ue) - closing_max
+        return excess * COOP_WEIGHT if excess > 0.0 else 0.0
     if distance_m <= radius_m:
         need = n.vn_m_s * un + n.ve_m_s * ue
         away = c[0] * un + c[1] * ue
@@ -614,8 +641,7 @@ def _shortfall(c: tuple[float, float], g: Guard) -> float:
     approach = wn * un + we * ue
     if approach >= 0.0:
         return 0.0
-    speed2 = wn * wn + we * we
-    miss = abs(wn * ue - we * un) * distance_m / math.sqrt(speed2)
+    miss = abs(_cpa_miss_m(wn, we, un, ue, distance_m))
     if miss >= radius_m:
         return 0.0
     # The miss lacking, weighted by how near it is now: the same for every candidate (a weight
@@ -662,8 +688,7 @@ def _guard(command: tuple[float, float], n: NeighborState, rel: tuple[float, flo
     approach = vn * un + ve * ue
     if approach >= 0.0:
         return command
-    speed = math.hypot(vn, ve)
-    miss = (vn * ue - ve * un) * distance_m / speed  # signed miss at the closest approach (+: its right)
+    miss = _cpa_miss_m(vn, ve, un, ue, distance_m)
     if abs(miss) >= radius_m:
         return command
     if side == 0:
@@ -689,7 +714,22 @@ def _guard(command: tuple[float, float], n: NeighborState, rel: tuple[float, flo
     return (n.vn_m_s + lam * en, n.ve_m_s + lam * ee)
 
 
+def _cpa_miss_m(wn: float, we: float, un: float, ue: float, distance_m: float) -> float:
+    """The miss at the closest approach, signed (+: on its right), of our velocity (wn, we)
+    relative to a neighbour ``distance_m`` away along the unit vector (un, ue) from it to us,
+    flying straight on; (wn, we) must be closing on it (so not zero)."""
+    return (wn * ue - we * un) * distance_m / math.hypot(wn, we)
+
+
 ESCAPE_DIRECTIONS = 36  # feature 7: headings tried when no velocity keeps the miss (every 10 deg)
+_UNIT_HEADINGS = tuple((math.cos(2.0 * math.pi * k / ESCAPE_DIRECTIONS), math.sin(2.0 * math.pi * k / ESCAPE_DIRECTIONS))
+                       for k in range(ESCAPE_DIRECTIONS))
+
+
+def _headings(v_max: float, fractions: tuple[float, ...]) -> list[tuple[float, float]]:
+    """Feature 7's candidate velocities: every ``ESCAPE_DIRECTIONS`` heading at each fraction of
+    ``v_max``, fraction by fraction."""
+    return [(f * v_max * c, f * v_max * s) for f in fractions for c, s in _UNIT_HEADINGS]
 
 
 def _escape(command: tuple[float, float], n: NeighborState, rel: tuple[float, float], distance_m: float,
@@ -702,18 +742,14 @@ def _escape(command: tuple[float, float], n: NeighborState, rel: tuple[float, fl
     miss grows. Ties go to the velocity nearest the command."""
     un, ue = rel[0] / distance_m, rel[1] / distance_m
     best, best_score, best_gap = command, -math.inf, math.inf
-    for k in range(2 * ESCAPE_DIRECTIONS + 1):  # full and half speed, and stopping
-        a = 2.0 * math.pi * (k % ESCAPE_DIRECTIONS) / ESCAPE_DIRECTIONS
-        speed_m_s = v_max if k < ESCAPE_DIRECTIONS else (v_max / 2.0 if k < 2 * ESCAPE_DIRECTIONS else 0.0)
-        cn, ce = speed_m_s * math.cos(a), speed_m_s * math.sin(a)
+    for cn, ce in [*_headings(v_max, (1.0, 0.5)), (0.0, 0.0)]:  # full and half speed, and stopping
         if never_towards and cn * un + ce * ue < 0.0:
             continue
         wn, we = cn - n.vn_m_s, ce - n.ve_m_s
-        speed = math.hypot(wn, we)
-        if speed <= COINCIDENT_M or wn * un + we * ue >= 0.0:
+        if math.hypot(wn, we) <= COINCIDENT_M or wn * un + we * ue >= 0.0:
             score = distance_m  # not closing: the distance now is the miss
         else:
-            score = abs(wn * ue - we * un) * distance_m / speed  # the miss, either side: any way out
+            score = abs(_cpa_miss_m(wn, we, un, ue, distance_m))  # the miss, either side: any way out
         gap = (cn - command[0]) ** 2 + (ce - command[1]) ** 2
         if score > best_score + 1e-9 or (abs(score - best_score) <= 1e-9 and gap < best_gap):
             best, best_score, best_gap = (cn, ce), score, gap

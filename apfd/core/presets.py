@@ -19,6 +19,7 @@ SAFE: dict[str, Any] = {
     "tie_break_angle_deg": 45.0,
     "tie_break_coop_turn_m_s": 1.5,
     "coop_guard_m": 20.0,
+    "coop_brake_m_s2": 1.5,
     "closing_gate": True,
     "gate_fade_m": 20.0,
     "min_radius_m": 40.0,

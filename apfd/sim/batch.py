@@ -60,7 +60,7 @@ __all__ = ["run", "run_many", "step_batch", "hypot", "SUPPORTED_FIELDS", "Unsupp
 SUPPORTED_FIELDS = frozenset({
     "preset", "v_max", "d0", "ds", "alpha", "time_to_react", "altitude_gain_1_s", "climb_max_m_s",
     "descent_max_m_s", "tie_break", "tie_break_angle_deg", "tie_break_front_deg", "tie_break_miss_m",
-    "tie_break_coop_turn_m_s", "coop_guard_m",
+    "tie_break_coop_turn_m_s", "coop_guard_m", "coop_brake_m_s2",
     "tie_break_hold_s", "closing_gate", "gate_hold_s", "gate_fade_m", "min_radius_m", "predict",
     "max_predict_s", "gps_margin_m", "stale_after_s", "stale_caution_radius_m", "stale_speed_m_s",
     "accel_limit_m_s2", "vertical_margin_m", "adsb_margin_m", "adsb_time_to_react",
@@ -546,7 +546,10 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
 
     rep_n, rep_e, _ = _limit(rep_n, rep_e, v_max)
     tot_n, tot_e, _ = _limit(att_n + rep_n, att_e + rep_e, v_max)
-    cg = gin & (nb.kind == 0) & (d < Q["coop_guard_m"])  # apf._no_closing (safe, feature 1)
+    # apf.coop_closing_max_m_s (safe, feature 1): 0 within coop_guard_m, braking room beyond it
+    guard_m, brake = Q["coop_guard_m"], Q["coop_brake_m_s2"]
+    closing_max = np.where(d < guard_m, 0.0, np.sqrt(brake * _pmax0(d - guard_m)))
+    cg = gin & (nb.kind == 0) & ((d < guard_m) | ((brake > 0.0) & (closing_max < vm)))
     if ev.any() or cg.any():  # apf.guard_all (safe, features 7 and 1): per vehicle, its pairs in pair order
         radius = Q["ds"] + np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
         per_vehicle: dict[int, list[apf.Guard]] = {}
@@ -554,7 +557,11 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             it = apf.NeighborState(0, 0.0, 0.0, 0.0, float(nvn[k]), float(nve[k]), 0.0, 0.0)
             per_vehicle.setdefault(int(o[k]), []).append(
                 (it, (float(rel_n[k]), float(rel_e[k])), float(d_true[k]),
-                 None if cg[k] else float(radius[k]), int(side[k]) if has_side[k] and not cg[k] else 0))
+                 None if cg[k] else float(radius[k]), int(side[k]) if has_side[k] and not cg[k] else 0,
+                 float(closing_max[k]) if cg[k] else 0.0))
+        for i in np.unique(o[ev]).tolist():  # apf.compute: a non-avoider's guard goes before braking room
+            if i in per_vehicle:
+                per_vehicle[i] = [g for g in per_vehicle[i] if g[3] is not None or g[5] <= 0.0]
         for i, guards in per_vehicle.items():
             tot_n[i], tot_e[i] = apf.guard_all((float(tot_n[i]), float(tot_e[i])), guards, float(_at(v_max, i)))
     cn, ce, _ = _limit(tot_n, tot_e, A["stale_speed_m_s"])

@@ -150,6 +150,7 @@ _REVIEWED_FIELDS = frozenset({
     "gate_hold_s",  # a held neighbour is in the memory's `gated`, which the cutoff always keeps
     "evade_noncoop",  # turns the repulsion of a gated-in neighbour: same neighbours matter
     "coop_guard_m",  # acts on a gated-in neighbour within it: in base_m
+    "coop_brake_m_s2",  # limits the closing on a gated-in neighbour: same neighbours matter
     "tie_break_coop_turn_m_s",  # picks the side of a gated-in neighbour's repulsion: same neighbours matter
     "yield_radius_m",  # a neighbour within it of our target, within yield_reach_m of us: in base_m
 })
