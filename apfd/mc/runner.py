@@ -18,6 +18,7 @@ whoever computed it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import Any, Sequence
@@ -114,11 +115,16 @@ def run_encounter(model: EncounterModel, seed: int, index: int, presets: Sequenc
 def _off_rows(enc: Encounter, off: RunResult, presets: Sequence[str], wall_s: float, cpu_s: float,
               rows: list[dict[str, Any]]) -> RefTimes:
     """The off run's reference times, and its row appended to ``rows`` if ``off`` is asked for."""
-    ref_times = [[vid, _r(None if tr.hover else tr.total_time_s)] for vid, tr in sorted(off.tracks.items())]
+    ref_times = _ref_times((vid, tr.hover, tr.total_time_s) for vid, tr in off.tracks.items())
     if OFF in presets:
         rep = metrics.evaluate(off, off, enc.scenario.separation_m)
         rows.append({**_row(enc, OFF, rep, off, wall_s, cpu_s), "ref_times_s": ref_times})
     return ref_times
+
+
+def _ref_times(vehicles) -> RefTimes:
+    """From (vehicle id, hover, total time s or None) of the off run's vehicles."""
+    return [[vid, _r(None if hover else total)] for vid, hover, total in sorted(vehicles)]
 
 
 def _time_limit_s(scen: Scenario, ref_times: RefTimes) -> float | None:
@@ -129,34 +135,45 @@ def _time_limit_s(scen: Scenario, ref_times: RefTimes) -> float | None:
     return None
 
 
+def _limit_from_off(scen: Scenario, off: Scenario, landed: dict[int, float | None]) -> float | None:
+    """_time_limit_s from the touchdown times of ``off`` (the scenario as flown with preset off;
+    Track.total_time_s: touchdown - the vehicle's start delay)."""
+    return _time_limit_s(scen, _ref_times((v.id, v.hover, None if landed[v.id] is None
+                                           else landed[v.id] - v.start_delay_s) for v in off.vehicles))
+
+
 def _run_batch_engine(model: EncounterModel, seed: int, jobs: Sequence[tuple[int, tuple[str, ...], RefTimes | None]]
                       ) -> list[dict]:
-    """run_batch on the batch engine: every off run of the jobs at once, then every other run at
-    once, by :func:`apfd.sim.batch.run_many` (the fast engine's tracks bit for bit, so the same
-    rows but for the timing fields, which share out the whole batch's time evenly)."""
+    """run_batch on the batch engine: every run of the jobs at once, by
+    :func:`apfd.sim.batch.run_many` (the fast engine's tracks bit for bit, so the same rows but
+    for the timing fields, which share out the whole batch's time evenly). The presets' time
+    limits come from their off run in the same batch (``limit_from``): one batch, not two,
+    pays the engine's fixed cost per step."""
     from apfd.sim import batch
 
     encs = [encounter(model, seed, i) for i, _, _ in jobs]
     need_off = [k for k, (_, presets, ref) in enumerate(jobs) if ref is None or OFF in presets]
-
-    def fly(runs: list[tuple[int, str]], limits: list[float | None]) -> tuple[list[RunResult], float, float]:
-        t0, c0 = time.perf_counter(), time.thread_time()
-        res = batch.run_many([flown(encs[k].scenario, p) for k, p in runs], [encs[k].seed for k, _ in runs],
-                             max_time_s=limits)
-        n = max(1, len(runs))
-        return res, (time.perf_counter() - t0) / n, (time.thread_time() - c0) / n
-
-    offs, off_wall, off_cpu = fly([(k, OFF) for k in need_off], [None] * len(need_off))
+    off_at = {k: j for j, k in enumerate(need_off)}
+    runs = [(k, OFF) for k in need_off] + [(k, p) for k, (_, presets, _) in enumerate(jobs) for p in presets if p != OFF]
+    given = [ref for _, _, ref in jobs]  # an earlier off run's times (resumed jobs): the limit is known
+    limits = [None if p == OFF or k in off_at else _time_limit_s(encs[k].scenario, given[k]) for k, p in runs]
+    scens = [flown(encs[k].scenario, p) for k, p in runs]
+    rules = [(off_at[k], functools.partial(_limit_from_off, encs[k].scenario, scens[off_at[k]]))
+             if p != OFF and k in off_at else None for k, p in runs]
+    t0, c0 = time.perf_counter(), time.thread_time()
+    results = batch.run_many(scens, [encs[k].seed for k, _ in runs], max_time_s=limits, limit_from=rules)
+    n = max(1, len(runs))
+    wall, cpu = (time.perf_counter() - t0) / n, (time.thread_time() - c0) / n
     off_rows: dict[int, list[dict]] = {}
-    refs = [ref for _, _, ref in jobs]
-    for k, off in zip(need_off, offs):
+    refs = list(given)
+    for k, off in zip(need_off, results):  # the off runs come first
         off_rows[k] = []
-        refs[k] = _off_rows(encs[k], off, jobs[k][1], off_wall, off_cpu, off_rows[k])
-    runs = [(k, p) for k, (_, presets, _) in enumerate(jobs) for p in presets if p != OFF]
-    limits = [_time_limit_s(encs[k].scenario, refs[k]) for k, _ in runs]
-    results, wall, cpu = fly(runs, limits)
+        refs[k] = _off_rows(encs[k], off, jobs[k][1], wall, cpu, off_rows[k])
     flown_rows: dict[tuple[int, str], dict] = {}
-    for (k, p), res in zip(runs, results):
+    for (k, p), res in list(zip(runs, results))[len(need_off):]:
+        limit = _time_limit_s(encs[k].scenario, refs[k])
+        if limit is not None and res.info["limit_s"] != limit:  # the limit from the touchdowns is the off row's
+            raise RuntimeError(f"encounter {jobs[k][0]} {p}: flown to {res.info['limit_s']} s, not {limit} s")
         rep = metrics.evaluate(res, _reference(refs[k]), encs[k].scenario.separation_m)
         flown_rows[(k, p)] = _row(encs[k], p, rep, res, wall, cpu)
     out: list[dict] = []

@@ -689,7 +689,7 @@ class _Fleet:
         for g, (scen, seed) in enumerate(zip(scenarios, seeds)):
             f = scen.faults
             limit = max_time_s[g] if isinstance(max_time_s, (list, tuple)) else max_time_s
-            self.limit_s[g] = limit or scen.max_time_s or 3.0 * fast.estimate_time_s(scen)
+            self.limit_s[g] = limit or _default_limit_s(scen)
             self.seed_key[g] = np.uint64(fast._mix64(seed & fast._M64))
             group, cut_on, deliver_r = fast.setup(scen, seed, vparams, cutoff)
             for i, (spec, v) in enumerate(zip(scen.vehicles, group)):
@@ -788,6 +788,16 @@ class _Fleet:
         self.bcn = np.zeros((V * self.ring, 7))
 
 
+def _default_limit_s(scen: Scenario) -> float:
+    """fast.run's time limit when it is given none."""
+    return scen.max_time_s or 3.0 * fast.estimate_time_s(scen)
+
+
+#: A run's time limit from another run's end (see run_many's ``limit_from``): that run's index,
+#: and the limit from its touchdown times by vehicle id (None: did not land); None: the default.
+LimitRule = tuple[int, Callable[[dict[int, float | None]], float | None]]
+
+
 def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | None = None,
         max_time_s: float | None = None, cutoff: bool = True,
         vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS) -> RunResult:
@@ -799,7 +809,7 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
 def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: Callable[[str], None] | None = None,
              max_time_s: float | Sequence[float | None] | None = None, cutoff: bool = True,
              vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS,
-             hand_off: bool = True) -> list[RunResult]:
+             hand_off: bool = True, limit_from: Sequence[LimitRule | None] | None = None) -> list[RunResult]:
     """Fly independent runs at once (one group each); each result is what
     :func:`apfd.sim.fast.run` gives for that scenario and seed (``max_time_s``: one for all,
     or one per run). ``wall_time_s`` of each is the whole batch's wall time divided by the
@@ -811,9 +821,19 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
     stragglers of a batch (at most ``HAND_OFF_RUNS`` left, or a few past ``HAND_OFF_TAIL``
     times the median run's length: deadlocks flying to their time limit), are flown from the
     start on the fast engine instead, which gives the same tracks bit for bit; their results
-    say ``info["flown_by"] = "fast"``."""
+    say ``info["flown_by"] = "fast"``.
+
+    ``limit_from``: per run, None or ``(i, rule)``: the run's time limit is ``rule(landed)`` of
+    run ``i``'s touchdown times, known when run ``i`` ends; until then it has none. So a run
+    and the one its limit comes from (the Monte Carlo's presets and their reference) fly in
+    one batch. Run ``i`` must be as wide and have no rule itself, and the rule's limit must not
+    fall before run ``i``'s end (the Monte Carlo's is a multiple of its times; were it earlier
+    than the run has flown, the run is flown again on the fast engine)."""
     if len(scenarios) != len(seeds):
         raise ValueError("one seed per scenario")
+    rules = list(limit_from) if limit_from is not None else [None] * len(scenarios)
+    if len(rules) != len(scenarios):
+        raise ValueError("one limit_from per scenario")
     check_params()
     _keep_freed_memory()
     if isinstance(max_time_s, (list, tuple)):
@@ -823,23 +843,33 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
     if not scenarios:
         return []
     limits = max_time_s if isinstance(max_time_s, list) else [max_time_s] * len(scenarios)
+    for j, r in enumerate(rules):
+        if r is not None:
+            i = r[0]
+            if not 0 <= i < len(scenarios) or rules[i] is not None or limits[j] is not None:
+                raise ValueError(f"limit_from[{j}]: run {i} must exist and have no rule, and run {j} no max_time_s")
+            if _width(scenarios[i]) != _width(scenarios[j]):
+                raise ValueError(f"limit_from[{j}]: run {i} is not as wide as run {j}")
     # Runs of about one size together (a group is as wide as the largest run in the batch):
     # widths 2, 4, 8, ... so that rare sizes still fill a batch, at most half of it padding.
     by_size: dict[int, list[int]] = defaultdict(list)
     for i, s in enumerate(scenarios):
-        by_size[1 << max(1, (len(s.vehicles) - 1).bit_length())].append(i)
+        by_size[_width(s)].append(i)
     out: list[RunResult | None] = [None] * len(scenarios)
     with np.errstate(all="ignore"):  # masked-out lanes divide by zero; np.where drops them
         for idx in by_size.values():
             if hand_off and len(idx) < MIN_BATCH_RUNS:  # too few to pay for a batch's fixed cost
-                for i in idx:
-                    res = fast.run(scenarios[i], seeds[i], max_time_s=limits[i], cutoff=cutoff,
-                                   vehicle_params=vehicle_params)
+                for i in sorted(idx, key=lambda i: rules[i] is not None):  # the runs limits come from first
+                    r = rules[i]
+                    res = fast.run(scenarios[i], seeds[i], cutoff=cutoff, vehicle_params=vehicle_params,
+                                   max_time_s=limits[i] if r is None else r[1](_landed(out[r[0]])))
                     res.info["flown_by"] = "fast"
                     out[i] = res
                 continue
+            local = {i: n for n, i in enumerate(idx)}
             part = _run_many([scenarios[i] for i in idx], [seeds[i] for i in idx], progress,
-                             [limits[i] for i in idx], cutoff, vehicle_params, hand_off)
+                             [limits[i] if rules[i] is None else math.inf for i in idx], cutoff, vehicle_params,
+                             hand_off, [None if rules[i] is None else (local[rules[i][0]], rules[i][1]) for i in idx])
             for i, r in zip(idx, part):
                 out[i] = r
     return out
@@ -863,6 +893,15 @@ def _keep_freed_memory() -> None:
     mallopt(-1, 128 << 20)  # M_TRIM_THRESHOLD
 
 
+def _width(s: Scenario) -> int:
+    """A run's group width: 2, 4, 8, ... vehicles (a run of 3 rides in a group of 4)."""
+    return 1 << max(1, (len(s.vehicles) - 1).bit_length())
+
+
+def _landed(res: RunResult) -> dict[int, float | None]:
+    return {vid: tr.t_landed_s for vid, tr in res.tracks.items()}
+
+
 #: A track sample's fields (Track's arrays) and their types, as :func:`_run_many` records them.
 _TRACK_FIELDS = (("t_s", np.float64), ("north_m", np.float64), ("east_m", np.float64), ("down_m", np.float64),
                  ("vn_m_s", np.float64), ("ve_m_s", np.float64), ("vd_m_s", np.float64), ("airborne", np.int8),
@@ -873,7 +912,8 @@ HAND_OFF_TAIL = 2.0  # ... or under 2 % of the batch, this many times the median
 HAND_OFF_AFTER_S = 30.0  # ... once the batch has flown this long (short batches end by themselves)
 
 
-def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, hand_off=False) -> list[RunResult]:
+def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, hand_off=False,
+              rules: Sequence[LimitRule | None] | None = None) -> list[RunResult]:
     wall0 = time.perf_counter()
     F = _Fleet(scenarios, seeds, cutoff, vehicle_params, max_time_s)
     vp = vehicle_params
@@ -887,6 +927,20 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     cnt_v = {k: np.zeros(V, dtype=np.int64) for k in ("beacons_sent", "deliveries", "ticks", "neighbors_passed",
                                                        "neighbors_cut")}  # per vehicle, summed per run at the end
     handed = np.zeros(G, dtype=bool)  # runs the fast engine finishes (see run_many's hand_off)
+    rules = rules or [None] * G
+    waiting: dict[int, list[tuple[int, Callable]]] = defaultdict(list)  # run -> the runs whose limit it gives
+    for g, r in enumerate(rules):
+        if r is not None:
+            waiting[r[0]].append((g, r[1]))
+
+    def set_limit(g: int, limit: float | None) -> float:
+        F.limit_s[g] = limit = limit or _default_limit_s(scenarios[g])
+        F.info[g]["limit_s"] = float(limit)
+        return limit
+
+    def landed(h: int) -> dict[int, float | None]:
+        vs = range(h * size, h * size + len(scenarios[h].vehicles))
+        return {int(F.id[v]): None if math.isnan(F.t_landed[v]) else float(F.t_landed[v]) for v in vs}
     flying = F.present & ~F.hover
     remaining = np.bincount(F.group[flying], minlength=G)
     running = np.ones(G, dtype=bool)  # the group's loop still runs
@@ -1270,6 +1324,15 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                                                          and t >= HAND_OFF_TAIL * float(np.median(ended)))):
                 handed |= running & ~stop
                 stop |= running
+        if waiting and stop.any():
+            for h in np.flatnonzero(stop & ~handed):  # runs that give others their limit, ending now
+                for g, rule in waiting.pop(int(h), ()):
+                    limit = set_limit(g, rule(landed(h)))
+                    if running[g] and t >= limit:  # fast.run stops at the first step at or past it
+                        stop[g] = True
+                        handed[g] |= (k - 1) / fast.PHYSICS_HZ >= limit  # it has flown past its limit
+                    elif not running[g]:
+                        handed[g] |= end_t[g] > limit
         if stop.any():
             end_t[stop] = t
             running &= ~stop
@@ -1305,11 +1368,23 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         cnt[key] = np.bincount(F.group, weights=per_vehicle, minlength=G).astype(np.int64)
     out = _results(F, scenarios, seeds, samples, end_t, cnt, counters,
                    (time.perf_counter() - wall0) / G)
-    for g in np.flatnonzero(handed):
+
+    def fly_fast(g: int) -> None:
         res = fast.run(scenarios[g], seeds[g], max_time_s=float(F.limit_s[g]), cutoff=cutoff,
                        vehicle_params=vehicle_params)
         res.info["flown_by"] = "fast"
         out[g] = res
+
+    for g in np.flatnonzero(handed):
+        if rules[g] is None:
+            fly_fast(g)
+    for h, deps in waiting.items():  # handed to the fast engine: the limits it gives, from its result
+        for g, rule in deps:
+            out[g].info["limit_s"] = limit = set_limit(g, rule(_landed(out[h])))
+            handed[g] |= end_t[g] > limit
+    for g in np.flatnonzero(handed):
+        if rules[g] is not None:
+            fly_fast(g)
     return out
 
 
