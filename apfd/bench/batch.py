@@ -83,9 +83,16 @@ def _compare(label: str, scens: list, seeds: list, n_fast: int,
     return out
 
 
-def encounters(n: int = 2000, n_fast: int = 60, seed: int = 99,
+def encounters(n: int | None = None, n_fast: int = 60, seed: int = 99,
                progress: Callable[[str], None] = lambda s: None) -> list[dict[str, Any]]:
-    """The model's two-vehicle encounters (the issue's target), then all of them (its mix of sizes)."""
+    """The model's two-vehicle encounters (the issue's target), then all of them (its mix of sizes).
+
+    ``n`` (default): as many runs as one ``apfd-mc --engine batch`` task flies in one run_many
+    (its encounters times the default presets: the off runs and the presets share a batch), so
+    that the batch's fixed cost per step is shared as in the Monte Carlo."""
+    if n is None:
+        from apfd.mc.cli import BATCH_ENGINE_TASK, DEFAULT_PRESETS
+        n = BATCH_ENGINE_TASK * len(DEFAULT_PRESETS)
     from apfd.mc import model as mc_model
     from apfd.mc.runner import flown
     from apfd.mc.sampling import encounter
@@ -160,6 +167,7 @@ NOTES = {
            "one core gives the engine, whatever else the shared machine runs; 'sim s / wall s' is what it",
            "got. The targets are one core's, so they are judged on CPU time; the wall figure is beside it."],
     "5c": ["Encounters of the Monte Carlo's model (configs/mc/default.yaml) flown with the safe preset:",
+           "as many as one `apfd-mc --engine batch` task flies at once (1000 encounters x 3 presets),",
            "all of them at once by `batch.run_many` (one group of arrays per encounter, groups of",
            "widths 2, 4, 8; the few runs left far beyond the median handed to the fast engine), and",
            "every k-th of the same ones (the same mix) one by one on the fast engine, both by CPU time",
@@ -184,8 +192,8 @@ def bounds(p: dict[str, Any]) -> list[str]:
                    f"arithmetic. The rest: setting up and collecting each run (the fast engine's own setup, "
                    f"its takeoff templates included, and the tracks), the runs handed to the fast engine "
                    f"(deadlocks flying to their limit), and the exact math.hypot (about 25 numpy operations "
-                   f"a norm) wherever a norm's bits reach a track. Bigger batches (the Monte Carlo's tasks "
-                   f"of 1000 encounters and more) amortise the first part, not the others.")
+                   f"a norm) wherever a norm's bits reach a track. Bigger batches than a Monte Carlo task's "
+                   f"amortise the first part, not the others.")
     for r in p["swarm"]:
         want = 10.0 if r["vehicles"] == 256 else 1.0 if r["vehicles"] == 1000 else None
         if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:
