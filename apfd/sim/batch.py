@@ -131,7 +131,7 @@ def _vector_norm(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     mx = np.maximum(x, y)
     _, e = np.frexp(mx)
     scale = np.ldexp(1.0, -e)
-    csum = np.ones_like(mx)
+    csum = 1.0
     f1 = 0.0
     f2 = 0.0
     for v in (x, y):
@@ -148,11 +148,13 @@ def _vector_norm(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     f1 = f1 + pl
     h = h + (sh - 1.0 + (f1 + f2)) / (2.0 * h)
     out = h / scale
-    out[mx == 0.0] = 0.0  # vector_norm returns max
-    # Subnormals, inf and NaN take other branches of vector_norm: math.hypot itself.
-    odd = ~((mx >= 1e-290) & (mx <= 1e290)) & (mx != 0.0)
-    if odd.any():
-        out[odd] = [math.hypot(a, b) for a, b in zip(x[odd].tolist(), y[odd].tolist())]
+    # min and max propagate NaN: a NaN takes the branch below too
+    if mx.size and not (mx.min() >= 1e-290 and mx.max() <= 1e290):
+        out[mx == 0.0] = 0.0  # vector_norm returns max
+        # Subnormals, inf and NaN take other branches of vector_norm: math.hypot itself.
+        odd = ~((mx >= 1e-290) & (mx <= 1e290)) & (mx != 0.0)
+        if odd.any():
+            out[odd] = [math.hypot(a, b) for a, b in zip(x[odd].tolist(), y[odd].tolist())]
     return out
 
 
@@ -684,6 +686,7 @@ class _Fleet:
         self.delay_steps = np.zeros(g_n, dtype=np.int64)
         self.deliver_r2 = np.full(g_n, np.inf)
         self.cut_on = np.zeros(g_n, dtype=bool)
+        self.faulty = np.zeros(g_n, dtype=bool)  # beacon loss, duplication or reordering drawn per delivery
         self.info = []
         _prefill_templates({(scen.start_altitude_for(spec), vparams) for scen in scenarios for spec in scen.vehicles})
         for g, (scen, seed) in enumerate(zip(scenarios, seeds)):
@@ -698,6 +701,7 @@ class _Fleet:
             self.cut_on[g] = cut_on
             self.deliver_r2[g] = deliver_r * deliver_r
             self.loss[g], self.dup[g], self.reorder[g] = f.beacon_loss, f.beacon_duplicate, f.beacon_reorder
+            self.faulty[g] = f.beacon_loss > 0 or f.beacon_duplicate > 0 or f.beacon_reorder > 0
             self.delay_steps[g] = int(math.ceil(f.beacon_delay_s * fast.PHYSICS_HZ - 1e-9))
             self.info.append({"cutoff": cut_on, "delivery_radius_m": deliver_r, "limit_s": float(self.limit_s[g])})
         self.vehicles = vehicles
@@ -921,6 +925,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     V, size, G = len(F.id), F.size, F.groups
     timeout = fast.NEIGHBOR_TIMEOUT_S
     max_senders = fast.MAX_NEIGHBORS
+    can_fill = size - 1 > max_senders  # a neighbour table can fill up (else every offer is accepted or stale)
     counters = [defaultdict(int) for _ in range(G)]
     cnt = {k: np.zeros(G, dtype=np.int64) for k in ("beacons_sent", "deliveries", "lost", "duplicated", "reordered",
                                                      "ticks", "neighbors_passed", "neighbors_cut")}
@@ -987,7 +992,13 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         i_s = f // size
         s, gg = senders.take(i_s), g.take(i_s)
         r = gg * size + (f - i_s * size)
-        seq = F.seq[s]
+        seq = F.seq.take(s)
+        delay = F.delay_steps.take(g)
+        if not F.faulty.take(g).any() and delay.min() == delay.max():  # nothing to draw, one due step
+            order = ctr + np.arange(len(s))
+            ctr += len(s)
+            pending[k + int(delay[0])].append((r, F.col_of.take(s), seq, order, False))
+            return
         sid, rid = F.id[s], F.id[r]
         lossy = F.loss[gg] > 0
         if lossy.any():
@@ -1063,10 +1074,13 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         else:  # every (receiver, sender) offered once
             bflat, bseq, border, br = flat, seq, order, r
         held = F.held_seq.ravel()
-        new = held[bflat] == 0
-        need = np.bincount(br[new], minlength=V)
-        full = (F.entries + need) > max_senders
+        h = held.take(bflat)
+        new = h == 0
+        full = np.zeros(V, dtype=bool)
         refuse = np.zeros(len(br), dtype=bool)
+        if can_fill:
+            need = np.bincount(br[new], minlength=V)
+            full = (F.entries + need) > max_senders
         if full.any():
             # A table that is full and holds no timed-out entry refuses every sender it does not
             # hold, in any order (updates only refresh entries: nothing can be evicted during this
@@ -1083,10 +1097,11 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                 refuse = sat[br] & new
                 full &= ~sat
         slow = full[br]
-        acc = ~slow & ~refuse & (bseq > held[bflat])
+        acc = ~slow & ~refuse & (bseq > h)
         held[bflat[acc]] = bseq[acc]
         F.rx_s.ravel()[bflat[acc]] = t
-        F.upd.ravel()[bflat[acc]] = k * (1 << 40) + border[acc]
+        if can_fill:  # least recently updated: only eviction reads it
+            F.upd.ravel()[bflat[acc]] = k * (1 << 40) + border[acc]
         F.entries += np.bincount(br[acc & new], minlength=V)
         if slow.any():  # a receiver whose table may fill up: NeighborTable.offer, one by one
             sl = full[r]
@@ -1153,23 +1168,24 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                 de = B[:, 1] - O[:, 1]
                 d2 = dn * dn + de * de
 
-                def far(rel, m=slice(None)):  # fast._Cutoff.reach_m, elementwise; non-increasing in rel
+                def reach2(rel, m=slice(None)):  # fast._Cutoff.reach_m squared, elementwise; rises with rel
                     b_sp, cl = bsp[m], closing[m]
                     rr = np.where(cl & (rel > b_sp), rel, b_sp)
                     rr = np.where(cl & (s_own[m] > rr), s_own[m], rr)
                     reach = ttr[m] * rr
                     reach = np.where(reach < base[m], base[m], reach)
                     reach = reach + (margin[m] + pred[m] * b_sp)
-                    return d2[m] >= reach * reach
+                    return reach * reach
 
-                # |v_j - v_own| (math.hypot) only where sqrt(x*x + y*y), 1e-9 either side, leaves it open
+                # |v_j - v_own| is math.hypot's: sqrt(x*x + y*y) is within a few ulps of it, which
+                # moves the reach (monotone in it, at most proportionally) by far less than 1e-9
+                # of itself; only where d2 is that close to the bound is the exact norm needed.
                 rvn, rve = B[:, 3] - O[:, 3], B[:, 4] - O[:, 4]
-                rel = np.sqrt(rvn * rvn + rve * rve)
-                is_far = far(rel * (1.0 + 1e-9))
-                near = (~is_far).nonzero()[0]
-                maybe = near[far(rel[near] * (1.0 - 1e-9), near)]
+                r2 = reach2(np.sqrt(rvn * rvn + rve * rve))
+                is_far = d2 >= r2
+                maybe = (np.abs(d2 - r2) <= 1e-8 * r2).nonzero()[0]
                 if len(maybe):
-                    is_far[maybe] = far(hypot(rvn[maybe], rve[maybe]), maybe)
+                    is_far[maybe] = d2[maybe] >= reach2(hypot(rvn[maybe], rve[maybe]), maybe)
                 mem_keep = F.has_side.ravel().take(flat) | (F.gated_at.ravel().take(flat) > -np.inf)
                 any_mem = F.mem_any.take(veh)
                 keep = ~(cut_enabled & is_far & ~(any_mem & mem_keep))
