@@ -137,6 +137,25 @@ def test_beyond_the_guard_the_command_closes_no_faster_than_braking_stops_at_it(
     assert apf.coop_closing_max_m_s(30.0, 20.0, 0.0, 10.0) is None  # off: the guard alone
 
 
+def test_close_in_the_pair_does_not_close_even_where_our_own_command_does_not():
+    """Feature 1's guard judges the pair's closing speed too: side by side at speed, a delayed
+    beacon's stale position turns the line of sight, and each vehicle's own command seemed to
+    move away while the pair closed (MC encounter 21498, beacon delay 0.48 s: 9.2 m)."""
+    command = (7.0, 0.0)  # north, nothing towards it
+    beside = nb(sid=2, n=0.0, e=20.0, vn=7.0, ve=-3.0)  # to the east, drifting towards us at 3 m/s
+
+    def guarded(closing_max_m_s):
+        return apf.guard_all(command, [(beside, (0.0, -20.0), 20.0, None, 0, closing_max_m_s)], SAFE.v_max)
+
+    close_in = guarded(0.0)  # within coop_guard_m: the pair does not close
+    assert close_in[1] == pytest.approx(-3.0)  # away as fast as it comes
+    assert close_in[0] == pytest.approx(7.0)  # and on along the course
+    assert guarded(1.0)[1] == pytest.approx(-1.0)  # braking room 1 m/s: the pair closes at 2
+    assert guarded(2.0) == command  # its 3 m/s is within the pair's 4
+    fast = apf.guard_all((10.0, 0.0), [(beside, (0.0, -20.0), 20.0, None, 0, 0.0)], SAFE.v_max)
+    assert math.hypot(*fast) == pytest.approx(SAFE.v_max) and fast[1] == pytest.approx(-3.0)  # within v_max
+
+
 def test_a_non_avoiders_guard_goes_before_an_apfd_vehicles_braking_room():
     """A vehicle between a non-avoider and an apfd vehicle steps away from the non-avoider even
     towards the apfd vehicle's braking room (held to it, MC encounter 2499 met the non-avoider
@@ -430,14 +449,22 @@ def _fly_mc(name, *overrides):
 @pytest.mark.slow
 @pytest.mark.parametrize("name,hole", [("e8632", ("apf.coop_guard_m=0",)),
                                        ("e6358", ("apf.coop_guard_m=0", "apf.tie_break_coop_turn_m_s=0")),
-                                       ("e13109", ("apf.coop_brake_m_s2=0",)),
-                                       ("e14276", ("apf.coop_brake_m_s2=0",))])
+                                       ("e13109", ()),  # coop_brake_m_s2 or the pair's closing each fix it
+                                       ("e14276", ())])
 def test_regression_mc_crowds_keep_separation(name, hole):
     """Issue 15: cooperative crowds of the Monte Carlo: two of 8 vehicles (14.1 m and 6.7 m on
     a2d38bb), two of 6 (13.2 m and 14.7 m on 0699b27)."""
     rep = _fly_mc(name)
     assert not rep.loss_of_separation and not rep.deadlock, rep.min_separation_m
-    assert _fly_mc(name, *hole).loss_of_separation  # without the features the hole is still there
+    if hole:
+        assert _fly_mc(name, *hole).loss_of_separation  # without the features the hole is still there
+
+
+@pytest.mark.slow
+def test_regression_mc_crowd_side_by_side_with_delayed_beacons_keeps_separation():
+    """Issue 15: MC encounter 21498 (6 vehicles, beacon delay 0.48 s): 9.4 m on 0699b27 and 470ac4c."""
+    rep = _fly_mc("e21498")
+    assert not rep.loss_of_separation and not rep.deadlock, rep.min_separation_m
 
 
 def test_regression_destinations_closer_than_ds_both_land_one_after_the_other():

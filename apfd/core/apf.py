@@ -551,25 +551,45 @@ def coop_closing_max_m_s(d: float, guard_m: float, brake_m_s2: float, v_max: flo
     return None
 
 
-def _no_closing(command: tuple[float, float], rel: tuple[float, float], distance_m: float,
-                closing_max_m_s: float) -> tuple[float, float]:
+def _coop_need_m_s(n: NeighborState, un: float, ue: float, closing_max_m_s: float) -> float:
+    """Feature 1: the speed away from an apfd vehicle (along (un, ue), from it to us) our command
+    needs: our own closing at most ``closing_max_m_s``, the pair's at most twice that."""
+    need = n.vn_m_s * un + n.ve_m_s * ue - 2.0 * closing_max_m_s
+    return need if need > -closing_max_m_s else -closing_max_m_s
+
+
+def _no_closing(command: tuple[float, float], n: NeighborState, rel: tuple[float, float], distance_m: float,
+                closing_max_m_s: float, v_max: float) -> tuple[float, float]:
     """Safe preset, feature 1: the command closes on an apfd vehicle close in no faster than
-    ``closing_max_m_s`` (:func:`coop_closing_max_m_s`: 0 within ``coop_guard_m``).
+    ``closing_max_m_s`` (:func:`coop_closing_max_m_s`: 0 within ``coop_guard_m``), and the pair
+    closes no faster than twice that at the neighbour's velocity.
 
     Repulsion is summed with the attraction and the sum limited to ``v_max``: in a crowd the
     repulsion of several neighbours is clipped, and an attraction towards one of them keeps
     part of its pull (an 8-vehicle MC encounter closed at 3.8 m/s from 23 m to 14 m). Close
     in, the part of the command towards the neighbour beyond that speed is removed; the other
-    vehicle does the same, so the pair stops closing whatever the sum was. Across the line of
-    sight the command is kept: the vehicles still pass each other."""
+    vehicle does the same, so the pair stops closing whatever the sum was. The pair's closing
+    speed is judged too: a delayed beacon's stale position turns the line of sight, and two
+    vehicles flying side by side at speed each saw its own command moving away while the pair
+    closed at 2.5 m/s (MC encounter 21498, beacon delay 0.48 s: 9.2 m); relative to the other's
+    velocity that error is small. Across the line of sight the command is kept as far as
+    ``v_max`` allows: the vehicles still pass each other."""
     if distance_m <= COINCIDENT_M:
         return command
     un, ue = rel[0] / distance_m, rel[1] / distance_m  # from it to us
     away = command[0] * un + command[1] * ue
-    if away >= -closing_max_m_s:
+    need = _coop_need_m_s(n, un, ue, closing_max_m_s)
+    if away >= need:
         return command
-    cut = away + closing_max_m_s
-    return (command[0] - cut * un, command[1] - cut * ue)
+    cn, ce = command[0] + (need - away) * un, command[1] + (need - away) * ue
+    if cn * cn + ce * ce <= v_max * v_max:
+        return (cn, ce)
+    need = need if need < v_max else v_max
+    tn, te = cn - need * un, ce - need * ue  # the part across the line of sight
+    tnorm = math.hypot(tn, te)
+    room = math.sqrt(v_max * v_max - need * need)
+    scale = room / tnorm if tnorm > room else 1.0
+    return (need * un + tn * scale, need * ue + te * scale)
 
 
 # n, rel, distance, radius (None: apfd), side, the apfd vehicle's closing_max_m_s (unused for a non-avoider)
@@ -592,7 +612,7 @@ def guard_all(command: tuple[float, float], guards: list[Guard], v_max: float) -
     total = command
     for n, rel, distance_m, radius_m, side, closing_max in guards:
         if radius_m is None:
-            total = _no_closing(total, rel, distance_m, closing_max)
+            total = _no_closing(total, n, rel, distance_m, closing_max, v_max)
         else:
             total = _guard(total, n, rel, distance_m, radius_m, side, v_max)
     if sum(g[3] is not None for g in guards) < JOINT_MIN_NONCOOP:
@@ -602,7 +622,7 @@ def guard_all(command: tuple[float, float], guards: list[Guard], v_max: float) -
         return total
     candidates = [command]
     for n, rel, distance_m, radius_m, side, closing_max in guards:
-        candidates.append(_no_closing(command, rel, distance_m, closing_max) if radius_m is None
+        candidates.append(_no_closing(command, n, rel, distance_m, closing_max, v_max) if radius_m is None
                           else _guard(command, n, rel, distance_m, radius_m, side, v_max))
     candidates += _headings(v_max, (1.0, 2.0 / 3.0, 1.0 / 3.0))
     candidates.append((0.0, 0.0))
@@ -622,8 +642,8 @@ COOP_WEIGHT = 1.0  # guard_all: per m/s of closing on a close apfd vehicle
 
 
 def _shortfall(c: tuple[float, float], g: Guard) -> float:
-    """How much velocity ``c`` breaks guard ``g``: its closing speed on a close apfd vehicle
-    beyond the guard's ``closing_max_m_s`` (x ``COOP_WEIGHT`` per m/s); inside a non-avoider's radius, backing off slower than it comes
+    """How much velocity ``c`` breaks guard ``g``: how much slower than :func:`_coop_need_m_s` it
+    moves away from a close apfd vehicle (x ``COOP_WEIGHT`` per m/s); inside a non-avoider's radius, backing off slower than it comes
     (x10 per m/s); outside, the metres its closest approach misses the radius by, in full within
     ``JOINT_NEAR_M`` of the radius and less the farther it is now."""
     n, rel, distance_m, radius_m, _, closing_max = g
@@ -631,7 +651,7 @@ def _shortfall(c: tuple[float, float], g: Guard) -> float:
         return 0.0
     un, ue = rel[0] / distance_m, rel[1] / distance_m  # from it to us
     if radius_m is None:
-        excess = -(c[0] * un + c[1] * ue) - closing_max
+        excess = _coop_need_m_s(n, un, ue, closing_max) - (c[0] * un + c[1] * ue)
         return excess * COOP_WEIGHT if excess > 0.0 else 0.0
     if distance_m <= radius_m:
         need = n.vn_m_s * un + n.ve_m_s * ue
