@@ -271,6 +271,7 @@ def _main(args: argparse.Namespace) -> int:
     interrupted = False
     n_workers = 0
     started = _utc_now()
+    commit = _commit()  # at the start: the checkout may move while a long run flies the code it loaded
     t0 = t_ready = time.monotonic()
     busy_s = cpu_s = 0.0
     try:
@@ -312,7 +313,7 @@ def _main(args: argparse.Namespace) -> int:
         "presets": presets, "encounters": args.encounters, "to_fly": n_jobs, "flown_rows": rf.rows_written,
         "workers": n_workers, "scheduler": args.scheduler, "engine": args.engine, "wall_s": round(wall, 2),
         "flying_wall_s": round(flying, 2), "run_busy_s": round(busy_s, 2), "run_cpu_s": round(cpu_s, 2),
-        "apfd_commit": _commit(),
+        "apfd_commit": commit,
         "load_average": list(os.getloadavg())})
     if interrupted:
         print(f"\napfd-mc: interrupted; what finished is in {out / RESULTS}: continue with --resume",
