@@ -192,6 +192,31 @@ def _limit(vn: np.ndarray, ve: np.ndarray, max_norm: np.ndarray) -> tuple[np.nda
     return np.where(clip, vn * scale, vn), np.where(clip, ve * scale, ve), clip
 
 
+def _no_closing(c0, c1, nvn, nve, rel_n, rel_e, dist, closing_max, v_max) -> tuple[np.ndarray, np.ndarray]:
+    """apf._no_closing elementwise (the command ``(c0, c1)``, the neighbour's velocity, rel, distance)."""
+    un, ue = rel_n / dist, rel_e / dist  # from it to us
+    away = c0 * un + c1 * ue
+    need = nvn * un + nve * ue - 2.0 * closing_max  # apf._coop_need_m_s
+    need = np.where(need > -closing_max, need, -closing_max)
+    act = (dist > COINCIDENT_M) & ~(away >= need)
+    cn, ce = c0 + (need - away) * un, c1 + (need - away) * ue
+    vm2 = v_max * v_max
+    out_n, out_e = np.where(act, cn, c0), np.where(act, ce, c1)
+    past = np.flatnonzero(act & ~(cn * cn + ce * ce <= vm2))
+    if len(past):  # pushed past v_max: the radial part kept, the part across scaled
+        vm = _at(v_max, past)
+        nd = need[past]
+        nd = np.where(nd < vm, nd, vm)
+        u0, u1 = un[past], ue[past]
+        tn, te = cn[past] - nd * u0, ce[past] - nd * u1
+        tnorm = hypot(tn, te)
+        room = np.sqrt(_at(vm2, past) - nd * nd)
+        scale = np.where(tnorm > room, room / tnorm, 1.0)
+        out_n[past] = nd * u0 + tn * scale
+        out_e[past] = nd * u1 + te * scale
+    return out_n, out_e
+
+
 def _pmax0(x: np.ndarray) -> np.ndarray:
     """Python's ``max(0.0, x)``."""
     return np.where(x > 0.0, x, 0.0)
@@ -553,9 +578,21 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     closing_max = np.where(d < guard_m, 0.0, np.sqrt(brake * _pmax0(d - guard_m)))
     cg = gin & (nb.kind == 0) & ((d < guard_m) | ((brake > 0.0) & (closing_max < vm)))
     if ev.any() or cg.any():  # apf.guard_all (safe, features 7 and 1): per vehicle, its pairs in pair order
+        mixed = np.zeros(nv, dtype=bool)  # a non-avoider guarded: apf.guard_all itself, below
+        mixed[o[ev]] = True
+        kc = np.flatnonzero(cg & ~mixed[o])
+        if len(kc):  # apfd vehicles alone: guard_all is apf._no_closing in turn, here the j-th of every vehicle at once
+            oc = o[kc]
+            first = np.flatnonzero(np.r_[True, oc[1:] != oc[:-1]])  # pairs are grouped by owner
+            rank = np.arange(len(kc)) - np.repeat(first, np.diff(np.r_[first, len(kc)]))
+            for j in range(int(rank.max()) + 1):
+                kj = kc[rank == j]
+                i = o[kj]
+                tot_n[i], tot_e[i] = _no_closing(tot_n[i], tot_e[i], nvn[kj], nve[kj], rel_n[kj], rel_e[kj], d_true[kj],
+                                                 closing_max[kj], _at(v_max, i))
         radius = Q["ds"] + np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
         per_vehicle: dict[int, list[apf.Guard]] = {}
-        for k in np.flatnonzero(ev | cg).tolist():
+        for k in np.flatnonzero((ev | cg) & mixed[o]).tolist():
             it = apf.NeighborState(0, 0.0, 0.0, 0.0, float(nvn[k]), float(nve[k]), 0.0, 0.0)
             per_vehicle.setdefault(int(o[k]), []).append(
                 (it, (float(rel_n[k]), float(rel_e[k])), float(d_true[k]),
