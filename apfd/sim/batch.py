@@ -935,8 +935,14 @@ def _keep_freed_memory() -> None:
 
 
 def _width(s: Scenario) -> int:
-    """A run's group width: 2, 4, 8, ... vehicles (a run of 3 rides in a group of 4)."""
-    return 1 << max(1, (len(s.vehicles) - 1).bit_length())
+    """A run's group width: 2, then SMALL_WIDTH, then powers of two (a run of 3 rides in a
+    group of SMALL_WIDTH): a batch's fixed cost per step is paid once for all the few runs
+    of three to eight vehicles (a Monte Carlo's), not once per width."""
+    n = len(s.vehicles)
+    return 2 if n <= 2 else max(SMALL_WIDTH, 1 << (n - 1).bit_length())
+
+
+SMALL_WIDTH = 8
 
 
 def _landed(res: RunResult) -> dict[int, float | None]:
