@@ -91,7 +91,7 @@ def encounters(n: int | None = None, n_fast: int = 60, seed: int = 99,
     (its encounters times the default presets: the off runs and the presets share a batch), so
     that the batch's fixed cost per step is shared as in the Monte Carlo."""
     if n is None:
-        from apfd.mc.cli import BATCH_ENGINE_TASK, DEFAULT_PRESETS
+        from apfd.mc.runner import BATCH_ENGINE_TASK, DEFAULT_PRESETS
         n = BATCH_ENGINE_TASK * len(DEFAULT_PRESETS)
     from apfd.mc import model as mc_model
     from apfd.mc.runner import flown

@@ -33,7 +33,7 @@ from typing import Any, Iterable, Iterator, Sequence
 from apfd.config import ConfigError
 from apfd.core.presets import PRESETS
 from apfd.mc import model as model_mod, stats
-from apfd.mc.runner import OFF, run_batch
+from apfd.mc.runner import BATCH_ENGINE_TASK, DEFAULT_PRESETS, OFF, run_batch
 from apfd.mc import store
 from apfd.mc.store import RESULTS, RunMeta, open_results
 
@@ -43,9 +43,7 @@ CONNECT_TIMEOUT_S = 10.0  # reaching a scheduler
 WORKERS_TIMEOUT_S = 15.0  # a reached scheduler must have a worker by then
 TASK_TARGET_S = 4.0  # of CPU per task: Dask's per-task cost (tens of ms at most, rows included) stays < 1 %
 RUN_COST_S = 0.05  # CPU of one encounter-run on this machine (tools/bench --only mc), for sizing batches only
-BATCH_ENGINE_TASK = 1000  # encounters per task on the batch engine (its cost per run falls with the batch's size)
 ENGINES = ("fast", "batch")
-DEFAULT_PRESETS = (OFF, "paper", "safe")
 
 
 class BadInput(Exception):

@@ -32,6 +32,8 @@ from apfd.sim.tracks import RunResult, Track
 __all__ = ["OFF", "run_encounter", "run_batch", "flown"]
 
 OFF = "off"
+DEFAULT_PRESETS = (OFF, "paper", "safe")  # apfd-mc's --presets
+BATCH_ENGINE_TASK = 1000  # encounters per task on the batch engine (its cost per run falls with the batch's size)
 
 
 def _r(x: float | None, nd: int = 3) -> float | None:
