@@ -383,7 +383,7 @@ def markdown(*, summary: dict, collected: Collected, model: EncounterModel, mode
                   + "; ".join(f"encounter {d['encounter']} {d['preset']}: {', '.join(d['fields'])}" for d in bad[:5])
                   + ")."), ""]
     lines += ["## Reproduce", "",
-              f"`make safety-case` (= `{command} --encounters 20000`: flies into `out/mc/safety-case/`, resumable, then "
+              f"`make safety-case` (= `{command} --encounters 25000`: flies into `out/mc/safety-case/`, resumable, then "
               f"renders); `{command} --results DIR --no-run` renders an existing run. Any one encounter: "
               f"`apfd-mc {model_path} --seed {seed} ...` or a file of `{worst_dir}/`; how it all works: "
               "[monte-carlo.md](monte-carlo.md).", ""]
@@ -463,6 +463,9 @@ def run_lines(runs: list[dict], c: Collected) -> list[str]:
                      f"{(r.get('load_average') or [float('nan')])[0]:.1f}", f"`{r.get('apfd_commit') or '?'}`"])
     out += _table(["started (UTC)", "status", "presets", "rows flown", "workers", "wall (min)", "runs per s (wall)",
                    "runs per CPU-s", "load at end", "code"], rows)
+    # A run record may carry a note (e.g. a screen whose rows of one preset were set aside and flown again).
+    notes = [f"- {r.get('started_utc', '-')}: {r['note']}" for r in runs if r.get("note")]
+    out += [""] + notes if notes else []
     total_rows = sum(r.get("flown_rows") or 0 for r in runs)
     total_wall = sum(r.get("wall_s") or 0.0 for r in runs)
     out += ["", f"In all: {total_rows} encounter-runs in {total_wall / 60:.1f} min of wall time over {len(runs)} "
