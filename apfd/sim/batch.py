@@ -581,15 +581,27 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         mixed = np.zeros(nv, dtype=bool)  # a non-avoider guarded: apf.guard_all itself, below
         mixed[o[ev]] = True
         kc = np.flatnonzero(cg & ~mixed[o])
-        if len(kc):  # apfd vehicles alone: guard_all is apf._no_closing in turn, here the j-th of every vehicle at once
-            oc = o[kc]
-            first = np.flatnonzero(np.r_[True, oc[1:] != oc[:-1]])  # pairs are grouped by owner
-            rank = np.arange(len(kc)) - np.repeat(first, np.diff(np.r_[first, len(kc)]))
-            for j in range(int(rank.max()) + 1):
-                kj = kc[rank == j]
-                i = o[kj]
-                tot_n[i], tot_e[i] = _no_closing(tot_n[i], tot_e[i], nvn[kj], nve[kj], rel_n[kj], rel_e[kj], d_true[kj],
-                                                 closing_max[kj], _at(v_max, i))
+        # apfd vehicles alone: guard_all is apf._no_closing in turn. A guard the command already
+        # meets returns it unchanged, so per vehicle only the first guard that acts (after the one
+        # applied last) changes it: each round applies that one guard of every vehicle at once.
+        while len(kc):
+            i = o[kc]  # grouped by owner, in pair order
+            dist = d_true[kc]
+            un, ue = rel_n[kc] / dist, rel_e[kc] / dist
+            away = tot_n[i] * un + tot_e[i] * ue
+            cmax = closing_max[kc]
+            need = nvn[kc] * un + nve[kc] * ue - 2.0 * cmax  # as _no_closing
+            need = np.where(need > -cmax, need, -cmax)
+            a = np.flatnonzero((dist > COINCIDENT_M) & ~(away >= need))
+            if not len(a):
+                break
+            f = a[np.r_[True, i[a][1:] != i[a][:-1]]]  # the first acting guard of each vehicle
+            fi, kf = i[f], kc[f]
+            tot_n[fi], tot_e[fi] = _no_closing(tot_n[fi], tot_e[fi], nvn[kf], nve[kf], rel_n[kf], rel_e[kf],
+                                               d_true[kf], closing_max[kf], _at(v_max, fi))
+            at = np.full(nv, len(kc))  # per vehicle: where its acting guard was (none: all judged)
+            at[fi] = f
+            kc = kc[np.arange(len(kc)) > at[i]]
         radius = Q["ds"] + np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
         per_vehicle: dict[int, list[apf.Guard]] = {}
         for k in np.flatnonzero((ev | cg) & mixed[o]).tolist():
