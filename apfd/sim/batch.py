@@ -185,6 +185,17 @@ def _hypot_below(x: np.ndarray, y: np.ndarray, bound: np.ndarray) -> np.ndarray:
     return below
 
 
+def _hypot_within(x: np.ndarray, y: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """``~(hypot(x, y) > bound)`` (NaN within), the exact hypot only where ``x*x + y*y`` leaves it open."""
+    q = x * x + y * y
+    b2 = bound * bound
+    within = q <= b2 * (1.0 - 1e-9)
+    maybe = np.flatnonzero(~within & ~(q > b2 * (1.0 + 1e-9)))
+    if len(maybe):
+        within[maybe] = ~(hypot(x[maybe], y[maybe]) > bound[maybe])
+    return within
+
+
 def _limit(vn: np.ndarray, ve: np.ndarray, max_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """apf.limit, elementwise: scaled to ``max_norm`` where longer; and where it clipped."""
     clip, norm = _hypot_above(vn, ve, max_norm)
@@ -378,12 +389,12 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     idx = progress.astype(np.int64, copy=True)
     last_col = max(plan.north_m.shape[1] - 1, 0)
     active = idx < plan.count
-    while active.any():
-        j = np.minimum(idx, last_col)
-        dist = hypot(plan.north_m[rows, j] - on, plan.east_m[rows, j] - oe)
-        go = active & ~(dist > plan.arrival_radius_m)
-        idx = idx + go
-        active = go & (idx < plan.count)
+    a = active.nonzero()[0]
+    while len(a):  # the vehicles still advancing: within arrival_radius_m of their waypoint
+        j = np.minimum(idx[a], last_col)
+        a = a[_hypot_within(plan.north_m[a, j] - on[a], plan.east_m[a, j] - oe[a], plan.arrival_radius_m[a])]
+        idx[a] += 1
+        a = a[idx[a] < plan.count[a]]
     has_t = idx < plan.count
     j = np.minimum(idx, last_col)
     tgt_n, tgt_e, tgt_d = plan.north_m[rows, j], plan.east_m[rows, j], plan.down_m[rows, j]
@@ -394,7 +405,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     # --- eq. 1
     to_n = np.where(has_t, tgt_n - on, 0.0)
     to_e = np.where(has_t, tgt_e - oe, 0.0)
-    tdist = np.where(has_t, hypot(to_n, to_e), 0.0)
+    tdist = hypot(to_n, to_e)  # 0 without a target (hypot(0, 0))
     half = v_max / 2.0
     inner = v_max / (A["ds"] - tdist)
     inner = np.where(inner < half, inner, half)
@@ -411,15 +422,17 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     yield_r = A["yield_radius_m"]
     reach = np.where(yield_r > 0.0, 2.0 * yield_r + apf.RETREAT_M, 0.0)
     near_goal = has_t & (tdist < reach)
-    if near_goal[o].any():
-        off_n = nb.north_m - tgt_n[o]
-        off_e = nb.east_m - tgt_e[o]
+    pk = near_goal.take(o).nonzero()[0]  # the pairs of vehicles near their goal
+    if len(pk):
+        op = o[pk]
+        off_n = nb.north_m[pk] - tgt_n[op]
+        off_e = nb.east_m[pk] - tgt_e[op]
         dg = hypot(off_n, off_e)
-        leaving = np.where(dg > COINCIDENT_M, (off_n * nb.vn + off_e * nb.ve) / dg, 0.0)
-        prio = (nb.kind != 0) | (nb.sender_id < own_id[o])
-        occ = near_goal[o] & prio & ~vertical & (dg < _at(yield_r, o)) & (leaving < apf.LEAVING_M_S)
+        leaving = np.where(dg > COINCIDENT_M, (off_n * nb.vn[pk] + off_e * nb.ve[pk]) / dg, 0.0)
+        prio = (nb.kind[pk] != 0) | (nb.sender_id[pk] < own_id[op])
+        occ = prio & ~vertical[pk] & (dg < _at(yield_r, op)) & (leaving < apf.LEAVING_M_S)
         if occ.any():  # per vehicle the nearest occupant (the first of equal gaps, as the scalar loop)
-            k = np.flatnonzero(occ)
+            k = pk[occ]
             away_n = on[o[k]] - nb.north_m[k]
             away_e = oe[o[k]] - nb.east_m[k]
             gap = hypot(away_n, away_e)
@@ -528,7 +541,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         k = np.flatnonzero(tb)
         ok_ = o[k]
         c0, c1 = course_n[ok_], course_e[ok_]
-        cnorm = np.where(use_t, tdist, hypot(ovn, ove))[ok_]
+        cnorm = np.where(use_t[ok_], tdist[ok_], hypot(ovn[ok_], ove[ok_]))
         cos_b = (c0 * -dir_n[k] + c1 * -dir_e[k]) / cnorm
         ahead = (cnorm > COINCIDENT_M) & (cos_b > _at(P["cos_front"], ok_))
         vr0 = ovn[ok_] - nvn[k]
@@ -615,9 +628,9 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
                 per_vehicle[i] = [g for g in per_vehicle[i] if g[3] is not None or g[5] <= 0.0]
         for i, guards in per_vehicle.items():
             tot_n[i], tot_e[i] = apf.guard_all((float(tot_n[i]), float(tot_e[i])), guards, float(_at(v_max, i)))
-    cn, ce, _ = _limit(tot_n, tot_e, A["stale_speed_m_s"])
-    tot_n = np.where(caution, cn, tot_n)
-    tot_e = np.where(caution, ce, tot_e)
+    if caution_pair.any():
+        ci = caution.nonzero()[0]
+        tot_n[ci], tot_e[ci], _ = _limit(tot_n[ci], tot_e[ci], _at(A["stale_speed_m_s"], ci))
     accel = A["accel_limit_m_s2"]
     rate = (accel > 0.0) & ~np.isnan(last_t_s)
     if rate.any():
