@@ -616,16 +616,29 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             at[fi] = f
             kc = kc[np.arange(len(kc)) > at[i]]
         radius = Q["ds"] + np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
+        # the guards apf.compute keeps: a non-avoider's guard goes before braking room
+        kg = np.flatnonzero((ev | (cg & (closing_max <= 0.0))) & mixed[o])
+        og = o[kg]
+        s1 = kg[(np.bincount(og, minlength=nv)[og] == 1) & ev[kg]]
+        if len(s1):  # one guard, a non-avoider's: where apf._guard returns the command as it is, skip it
+            i = o[s1]
+            dist = d_true[s1]
+            un, ue = rel_n[s1] / dist, rel_e[s1] / dist
+            cn, ce = tot_n[i], tot_e[i]
+            need = nvn[s1] * un + nve[s1] * ue
+            need = np.where(need > 0.0, need, 0.0)
+            as_is = (dist <= COINCIDENT_M) | np.where(dist <= radius[s1], cn * un + ce * ue >= need,
+                                                     (cn - nvn[s1]) * un + (ce - nve[s1]) * ue >= 0.0)
+            skip = np.zeros(nv, dtype=bool)
+            skip[i[as_is]] = True
+            kg = kg[~skip[og]]
         per_vehicle: dict[int, list[apf.Guard]] = {}
-        for k in np.flatnonzero((ev | cg) & mixed[o]).tolist():
+        for k in kg.tolist():
             it = apf.NeighborState(0, 0.0, 0.0, 0.0, float(nvn[k]), float(nve[k]), 0.0, 0.0)
             per_vehicle.setdefault(int(o[k]), []).append(
                 (it, (float(rel_n[k]), float(rel_e[k])), float(d_true[k]),
                  None if cg[k] else float(radius[k]), int(side[k]) if has_side[k] and not cg[k] else 0,
                  float(closing_max[k]) if cg[k] else 0.0))
-        for i in np.unique(o[ev]).tolist():  # apf.compute: a non-avoider's guard goes before braking room
-            if i in per_vehicle:
-                per_vehicle[i] = [g for g in per_vehicle[i] if g[3] is not None or g[5] <= 0.0]
         for i, guards in per_vehicle.items():
             tot_n[i], tot_e[i] = apf.guard_all((float(tot_n[i]), float(tot_e[i])), guards, float(_at(v_max, i)))
     if caution_pair.any():
