@@ -627,8 +627,13 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             cn, ce = tot_n[i], tot_e[i]
             need = nvn[s1] * un + nve[s1] * ue
             need = np.where(need > 0.0, need, 0.0)
-            as_is = (dist <= COINCIDENT_M) | np.where(dist <= radius[s1], cn * un + ce * ue >= need,
-                                                     (cn - nvn[s1]) * un + (ce - nve[s1]) * ue >= 0.0)
+            inside = dist <= radius[s1]
+            wn, we = cn - nvn[s1], ce - nve[s1]
+            as_is = (dist <= COINCIDENT_M) | np.where(inside, cn * un + ce * ue >= need, wn * un + we * ue >= 0.0)
+            m = np.flatnonzero(~as_is & ~inside)  # closing from outside: as it is if it misses by radius_m anyway
+            if len(m):  # apf._cpa_miss_m
+                miss = (wn[m] * ue[m] - we[m] * un[m]) * dist[m] / hypot(wn[m], we[m])
+                as_is[m] = np.abs(miss) >= radius[s1[m]]
             skip = np.zeros(nv, dtype=bool)
             skip[i[as_is]] = True
             kg = kg[~skip[og]]
