@@ -436,9 +436,11 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             away_n = on[o[k]] - nb.north_m[k]
             away_e = oe[o[k]] - nb.east_m[k]
             gap = hypot(away_n, away_e)
-            first = np.lexsort((k, gap, o[k]))  # by vehicle, then gap, then pair order
-            pick = first[np.r_[True, o[k][first][1:] != o[k][first][:-1]]]
-            i, away_n, away_e, gap = o[k][pick], away_n[pick], away_e[pick], gap[pick]
+            ok_ = o[k]
+            first = np.lexsort((k, gap, ok_))  # by vehicle, then gap, then pair order
+            of = ok_[first]
+            pick = first[np.r_[True, of[1:] != of[:-1]]]
+            i, away_n, away_e, gap = ok_[pick], away_n[pick], away_e[pick], gap[pick]
             # apf._wait: Python's max(-half, min(half, x)), towards or away from the occupant
             half = _at(v_max, i) / 2.0
             x = apf.WAIT_GAIN_1_S * (_at(yield_r, i) + apf.RETREAT_M - gap)
@@ -579,12 +581,15 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     rep_n = np.zeros(nv)
     rep_e = np.zeros(nv)
     gk = np.flatnonzero(gin)
-    np.add.at(rep_n, o[gk], dir_n[gk] * mag[gk])  # sequential, in pair order: the scalar sum's order
-    np.add.at(rep_e, o[gk], dir_e[gk] * mag[gk])
+    if len(gk):
+        og = o[gk]
+        np.add.at(rep_n, og, dir_n[gk] * mag[gk])  # sequential, in pair order: the scalar sum's order
+        np.add.at(rep_e, og, dir_e[gk] * mag[gk])
+        gv = og[np.r_[True, og[1:] != og[:-1]]]  # the vehicles repelled (pairs are grouped by owner): the others' is 0
+        rep_n[gv], rep_e[gv], _ = _limit(rep_n[gv], rep_e[gv], _at(v_max, gv))
     caution = np.zeros(nv, dtype=bool)
     caution[o[caution_pair]] = True
 
-    rep_n, rep_e, _ = _limit(rep_n, rep_e, v_max)
     tot_n, tot_e, _ = _limit(att_n + rep_n, att_e + rep_e, v_max)
     # apf.coop_closing_max_m_s (safe, feature 1): 0 within coop_guard_m, braking room beyond it
     guard_m, brake = Q["coop_guard_m"], Q["coop_brake_m_s2"]
