@@ -1131,9 +1131,14 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         if len(due) and due.min() == due.max():  # no delay or reordering in this batch: one due step
             pending[int(due[0])].append((r, F.col_of.take(s), seq, order, twice))
             return
-        for d in np.unique(due):
-            m = due == d
-            pending[int(d)].append((r[m], F.col_of[s[m]], seq[m], order[m], twice))
+        if not len(due):
+            return
+        by = np.argsort(due, kind="stable")  # per due step, in send order (as due == d selects)
+        ds = due.take(by)
+        at = np.flatnonzero(np.r_[True, ds[1:] != ds[:-1]])
+        r, col, seq, order = r.take(by), F.col_of.take(s.take(by)), seq.take(by), order.take(by)
+        for a, b, d in zip(at.tolist(), at[1:].tolist() + [len(ds)], ds.take(at).tolist()):
+            pending[d].append((r[a:b], col[a:b], seq[a:b], order[a:b], twice))
 
     def deliver(k: int, t: float) -> None:
         items = pending.pop(k, None)
