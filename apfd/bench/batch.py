@@ -183,17 +183,31 @@ def bounds(p: dict[str, Any]) -> list[str]:
         out.append(f"(5b) 1000 vehicles: the figure covers the first {big['sim_time_s']:.0f} s, the approach to the "
                    f"centre of a {big['radius_m']:.0f} m circle ({big['neighbors_per_tick']:.1f} neighbours per tick), "
                    f"not the crowd where all meet (after about {big['radius_m'] / 10:.0f} s).")
+    mid = next((x for x in p["swarm"] if x["vehicles"] == 256), None)
+    if mid and mid["real_time_factor_cpu"] < 10:
+        # The per-call figures are a section timer's at 845ea74 (not this run's).
+        out.append(f"(5b) 256 vehicles: {mid['real_time_factor_cpu']:.1f}x per CPU second, "
+                   f"{mid['neighbors_per_tick']:.0f} neighbours per tick in the crowd at the centre. A section "
+                   f"timer at 845ea74 (load 3) puts a control tick of about 51 vehicles at about 1.0 ms in the "
+                   f"controller (the guards' rounds 181 us, the exact hypot of the distances about 170 us, the "
+                   f"tie-break 140 us, the four limits about 100 us) and 0.4 ms in the cutoff over the held "
+                   f"pairs, beside 0.36 ms a physics step for send, deliver and the model: numpy calls on "
+                   f"arrays of 50 to 5 000 elements, whose fixed cost dominates. The same code's figure varies "
+                   f"by about 15 % between runs on this VM (CPU time too).")
     e = next((x for x in _encounter_rows(p) if x["subset"] == "two vehicles"), None)
     if e and e["speedup"] < 10:
-        out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. Per physics step a batch makes a fixed "
-                   f"number of numpy calls (about 1 ms of them at this size) whatever the number of runs, and "
-                   f"the fast engine spends about 6.5 us per vehicle and step: a batch of "
-                   f"{e['batch_encounters']} two-vehicle runs pays about as much in call overhead as in "
-                   f"arithmetic. The rest: setting up and collecting each run (the fast engine's own setup, "
-                   f"its takeoff templates included, and the tracks), the runs handed to the fast engine "
-                   f"(deadlocks flying to their limit), and the exact math.hypot (about 25 numpy operations "
-                   f"a norm) wherever a norm's bits reach a track. Bigger batches than a Monte Carlo task's "
-                   f"amortise the first part, not the others.")
+        # The profile's figures are a section timer's (not this run's): see the commit that wrote them.
+        out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. A profile of {e['batch_encounters']} runs at "
+                   f"once (section timer at 3a1eac0, load 1.2) puts the batch at about 0.62 ms a physics step "
+                   f"fixed (some 300 numpy calls of a few us each in a control tick) plus 0.5 us per live vehicle, "
+                   f"against about 6 us per vehicle and step on the fast engine: the per-vehicle part alone "
+                   f"would allow about 12x, the fixed part takes the rest. About 10 % of all CPU is the exact "
+                   f"math.hypot, which no cut can skip: cruising commands sit at v_max, so the v_max limit and "
+                   f"the model's speed clip need the exact norm of almost every vehicle, as eq. 1 needs the "
+                   f"exact distances. Outside the loop about 15 %: setup, collecting the tracks, and the runs "
+                   f"handed to the fast engine (deadlocks flying to their limit). What is left: fewer numpy "
+                   f"calls per tick (fusing the per-pair tie-break, evade and guard blocks, which run on "
+                   f"small subsets at a fixed cost), or an exact hypot with math.hypot's bits at less cost.")
     for r in p["swarm"]:
         want = 10.0 if r["vehicles"] == 256 else 1.0 if r["vehicles"] == 1000 else None
         if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:
