@@ -252,16 +252,27 @@ def test_stragglers_are_handed_to_the_fast_engine():
         assert_tracks_close(f"run {seed}", fast.run(s, seed), r)
 
 
+def _every_run_on_the_batch_engine(monkeypatch) -> None:
+    """No run is too small a batch for the batch engine, and none is handed to the fast engine."""
+    monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
+    monkeypatch.setattr(batch, "HAND_OFF_RUNS", 0)
+    monkeypatch.setattr(batch, "HAND_OFF_TAIL", math.inf)
+
+
+def _untimed(rows: list[dict]) -> list[dict]:
+    """Monte Carlo rows without their timing fields (the only ones allowed to differ)."""
+    from apfd.mc import store
+    return [{k: v for k, v in r.items() if k not in store.TIMING_FIELDS} for r in rows]
+
+
 @pytest.mark.slow
 def test_monte_carlo_rows_are_the_fast_engines(monkeypatch):
     """run_batch on the batch engine gives the fast engine's rows (timing fields aside), with
     every run flown by the batch engine (no hand-off), stored references and resumed presets
     included."""
-    from apfd.mc import model as mc_model, runner, store
+    from apfd.mc import model as mc_model, runner
 
-    monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
-    monkeypatch.setattr(batch, "HAND_OFF_RUNS", 0)
-    monkeypatch.setattr(batch, "HAND_OFF_TAIL", math.inf)
+    _every_run_on_the_batch_engine(monkeypatch)
     m = mc_model.load(REPO / "configs/mc/default.yaml")
     presets = ("off", "paper", "safe")
     jobs = [(i, presets, None) for i in range(10)]
@@ -281,21 +292,16 @@ def test_monte_carlo_rows_are_the_fast_engines(monkeypatch):
     batch_rows = runner.run_batch(m, 7, jobs, "batch")
     assert set(flown_by) == {"batch"} and len(flown_by) == 10 * 3 + 3
 
-    def strip(rows):
-        return [{k: v for k, v in r.items() if k not in store.TIMING_FIELDS} for r in rows]
-
-    assert strip(batch_rows) == strip(fast_rows)
+    assert _untimed(batch_rows) == _untimed(fast_rows)
 
 
 def test_three_non_avoiders_guarded_together_match_the_fast_engine(monkeypatch):
     """apf.guard_all's joint answer (three or more non-avoiders guarded at once) on the batch
     engine: MC encounter 6452 (three non-avoiders, 5 vehicles) gives the fast engine's row."""
     from apfd.core import apf
-    from apfd.mc import model as mc_model, runner, store
+    from apfd.mc import model as mc_model, runner
 
-    monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
-    monkeypatch.setattr(batch, "HAND_OFF_RUNS", 0)
-    monkeypatch.setattr(batch, "HAND_OFF_TAIL", math.inf)
+    _every_run_on_the_batch_engine(monkeypatch)
     fired = []
     real = apf.guard_all
 
@@ -307,12 +313,9 @@ def test_three_non_avoiders_guarded_together_match_the_fast_engine(monkeypatch):
     m = mc_model.load(REPO / "configs/mc/default.yaml")
     jobs = [(6452, ("off", "safe"), None)]
 
-    def strip(rows):
-        return [{k: v for k, v in r.items() if k not in store.TIMING_FIELDS} for r in rows]
-
-    fast_rows = strip(runner.run_batch(m, 2026, jobs, "fast"))
+    fast_rows = _untimed(runner.run_batch(m, 2026, jobs, "fast"))
     assert any(fired)  # the joint rule was exercised
-    assert strip(runner.run_batch(m, 2026, jobs, "batch")) == fast_rows
+    assert _untimed(runner.run_batch(m, 2026, jobs, "batch")) == fast_rows
 
 
 @pytest.mark.slow
@@ -321,11 +324,9 @@ def test_braking_room_and_non_avoiders_first_match_the_fast_engine(monkeypatch):
     non-avoider's guard going before it (2499, 8 vehicles, one non-avoider) on the batch engine
     give the fast engine's rows."""
     from apfd.core import apf
-    from apfd.mc import model as mc_model, runner, store
+    from apfd.mc import model as mc_model, runner
 
-    monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
-    monkeypatch.setattr(batch, "HAND_OFF_RUNS", 0)
-    monkeypatch.setattr(batch, "HAND_OFF_TAIL", math.inf)
+    _every_run_on_the_batch_engine(monkeypatch)
     roomy = []
     real = apf.guard_all
 
@@ -337,9 +338,6 @@ def test_braking_room_and_non_avoiders_first_match_the_fast_engine(monkeypatch):
     m = mc_model.load(REPO / "configs/mc/default.yaml")
     jobs = [(13109, ("off", "safe"), None), (2499, ("off", "safe"), None)]
 
-    def strip(rows):
-        return [{k: v for k, v in r.items() if k not in store.TIMING_FIELDS} for r in rows]
-
-    fast_rows = strip(runner.run_batch(m, 2026, jobs, "fast"))
+    fast_rows = _untimed(runner.run_batch(m, 2026, jobs, "fast"))
     assert any(roomy)  # the braking room was exercised
-    assert strip(runner.run_batch(m, 2026, jobs, "batch")) == fast_rows
+    assert _untimed(runner.run_batch(m, 2026, jobs, "batch")) == fast_rows
