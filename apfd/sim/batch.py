@@ -451,33 +451,64 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             att_e[i] = np.where(apart_, away_e / gap * x, 0.0)
 
     # --- eq. 2 and 3, per (vehicle, neighbour)
-    now = t_s[o]
+    n_pairs = len(o)
+    now_all = t_s[o]
     nvn, nve = nb.vn, nb.ve
     lead = np.minimum(nb.age_s, Q["max_predict_s"])
     lead = _pmax0(lead)
     predict = Q["predict"]
     rel_n = on[o] - np.where(predict, nb.north_m + nvn * lead, nb.north_m)
     rel_e = oe[o] - np.where(predict, nb.east_m + nve * lead, nb.east_m)
-    d_true = hypot(rel_n, rel_e)
-    adsb = nb.kind == 2
+    kind = nb.kind
+    adsb = kind == 2
+    any_adsb = adsb.any()
     gps_m = Q["gps_margin_m"]
-    d = d_true - np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
-    d = np.where(d < COINCIDENT_M, COINCIDENT_M, d)
-    r = hypot(nvn, nve) if nb.speed is None else nb.speed.copy()
-    apart = d_true > COINCIDENT_M
-    closing = np.where(apart, ((nvn - ovn[o]) * rel_n + (nve - ove[o]) * rel_e) / d_true, 0.0)
-    r = np.where(Q["closing_gate"] & (closing > r), closing, r)
-    caution_r = Q["stale_caution_radius_m"]
-    caution_pair = ~vertical & (caution_r > 0.0) & (nb.age_s > Q["stale_after_s"]) & (d < caution_r)
+    margin = np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m) if any_adsb else gps_m
     ttr_b = Q["time_to_react"]
     ttr_a = Q["adsb_time_to_react"]
-    gate_m = np.where(adsb, np.where(ttr_a > 0, ttr_a, ttr_b), ttr_b) * r
+    ttr = np.where(adsb, np.where(ttr_a > 0, ttr_a, ttr_b), ttr_b) if any_adsb else ttr_b
+    r = hypot(nvn, nve) if nb.speed is None else nb.speed
+    dot = (nvn - ovn[o]) * rel_n + (nve - ove[o]) * rel_e
     min_r = Q["min_radius_m"]
+    hold_s_all = Q["gate_hold_s"]
+    caution_r = Q["stale_caution_radius_m"]
+    # The pairs that may gate in (or hold, or caution): the exact hypot and eq. 2-3 for those
+    # only. Elsewhere sqrt(x*x + y*y) (a few ulps from math.hypot) and the reach it bounds
+    # (gate_m <= |ttr| * max(speed, |closing|)) settle `not d < max(min_r, gate_m)` with a
+    # margin of 1e-9 relative; NaN and inf stay open.
+    dq = np.sqrt(rel_n * rel_n + rel_e * rel_e)
+    reach = np.abs(ttr) * np.maximum(r, np.abs(dot / dq))
+    reach = np.maximum(reach, min_r)
+    open_ = ~((dq - margin) - reach > 1e-9 * (dq + reach + (np.abs(margin) + 1.0)))
+    open_ |= (hold_s_all > 0.0) & (now_all - nb.gated_at < hold_s_all)
+    open_ |= (caution_r > 0.0) & (nb.age_s > Q["stale_after_s"])
+    open_ &= ~vertical
+    po = open_.nonzero()[0]
+    has_side, side, since, gated0 = nb.has_side, nb.side, nb.side_since, nb.gated_at
+    if len(po) < n_pairs:
+        o, now, nvn, nve, rel_n, rel_e, r, dot, kind, adsb = (
+            x.take(po) for x in (o, now_all, nvn, nve, rel_n, rel_e, r, dot, kind, adsb))
+        has_side, side, since, gated0 = (x.take(po) for x in (has_side, side, since, gated0))
+        margin, ttr = _at(margin, po), _at(ttr, po)
+        Q = Q.take(po)
+        min_r = Q["min_radius_m"]
+    else:
+        now = now_all
+        has_side, side, since = has_side.copy(), side.copy(), since.copy()
+    d_true = hypot(rel_n, rel_e)
+    d = d_true - margin
+    d = np.where(d < COINCIDENT_M, COINCIDENT_M, d)
+    apart = d_true > COINCIDENT_M
+    closing = np.where(apart, dot / d_true, 0.0)
+    r = np.where(Q["closing_gate"] & (closing > r), closing, r)
+    caution_r = Q["stale_caution_radius_m"]
+    caution_pair = (caution_r > 0.0) & (_at(nb.age_s, po) > Q["stale_after_s"]) & (d < caution_r)
+    gate_m = ttr * r
     hold_s = Q["gate_hold_s"]
     by_min = d < min_r
     by_ttr = ~by_min & (d < gate_m)
-    by_hold = ~by_min & ~by_ttr & (hold_s > 0.0) & (now - nb.gated_at < hold_s)
-    gin = ~vertical & (by_min | by_ttr | by_hold)
+    by_hold = ~by_min & ~by_ttr & (hold_s > 0.0) & (now - gated0 < hold_s)
+    gin = by_min | by_ttr | by_hold
     alpha = Q["alpha"]
     vm = Q["v_max"]
     mag = np.where(d * alpha * REPULSION_CEILING_M_S <= vm, REPULSION_CEILING_M_S, vm / (alpha * d))
@@ -493,8 +524,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             dir_n[k], dir_e[k] = dn, de
 
     # --- tie-break (safe, feature 1) with its side hysteresis
-    has_side, side, since = nb.has_side.copy(), nb.side.copy(), nb.side_since.copy()
-    ev = gin & Q["evade_noncoop"] & (nb.kind != 0)
+    ev = gin & Q["evade_noncoop"] & (kind != 0)
     tb = gin & Q["tie_break"] & ~ev
     if ev.any() or tb.any():  # per vehicle: the course (to the target, else the velocity), its norm
         use_t = tdist > COINCIDENT_M  # tdist is hypot(to_n, to_e), 0 without a target
@@ -554,10 +584,10 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         cpa0 = rn + vr0 * t_cpa
         cpa1 = re + vr1 * t_cpa
         cross = c0 * cpa1 - c1 * cpa0
-        tie = (nb.kind[k] == 0) | _hypot_below(cpa0, cpa1, _at(A["tie_break_miss_m"], ok_))
+        tie = (kind[k] == 0) | _hypot_below(cpa0, cpa1, _at(A["tie_break_miss_m"], ok_))
         want = np.where(tie | (cross > 0), 1, -1)
         turn_m_s = _at(A["tie_break_coop_turn_m_s"], ok_)
-        coop = (nb.kind[k] == 0) & (turn_m_s > 0.0)
+        coop = (kind[k] == 0) & (turn_m_s > 0.0)
         if coop.any():  # apf._tie_break: an apfd vehicle is passed on the side its bearing turns to
             spin = rn * vr1 - re * vr0
             kept = np.where(has_side[k] & (side[k] != 0), side[k], 1)
@@ -575,8 +605,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         turn = s != 0
         dir_n[k] = np.where(turn, d0_ * c - d1_ * sn, d0_)
         dir_e[k] = np.where(turn, d0_ * sn + d1_ * c, d1_)
-    gated_at = np.where(gin & ~by_hold, now, nb.gated_at)
-    gated_at = np.where(now - gated_at < hold_s, gated_at, -np.inf)
+    gated_at = np.where(gin & ~by_hold, now, gated0)
 
     rep_n = np.zeros(nv)
     rep_e = np.zeros(nv)
@@ -594,7 +623,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     # apf.coop_closing_max_m_s (safe, feature 1): 0 within coop_guard_m, braking room beyond it
     guard_m, brake = Q["coop_guard_m"], Q["coop_brake_m_s2"]
     closing_max = np.where(d < guard_m, 0.0, np.sqrt(brake * _pmax0(d - guard_m)))
-    cg = gin & (nb.kind == 0) & ((d < guard_m) | ((brake > 0.0) & (closing_max < vm)))
+    cg = gin & (kind == 0) & ((d < guard_m) | ((brake > 0.0) & (closing_max < vm)))
     if ev.any() or cg.any():  # apf.guard_all (safe, features 7 and 1): per vehicle, its pairs in pair order
         mixed = np.zeros(nv, dtype=bool)  # a non-avoider guarded: apf.guard_all itself, below
         mixed[o[ev]] = True
@@ -620,7 +649,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             at = np.full(nv, len(kc))  # per vehicle: where its acting guard was (none: all judged)
             at[fi] = f
             kc = kc[np.arange(len(kc)) > at[i]]
-        radius = Q["ds"] + np.where(adsb, gps_m + Q["adsb_margin_m"], gps_m)
+        radius = Q["ds"] + margin
         # the guards apf.compute keeps: a non-avoider's guard goes before braking room
         kg = np.flatnonzero((ev | (cg & (closing_max <= 0.0))) & mixed[o])
         og = o[kg]
@@ -670,6 +699,16 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     neg_climb = -A["climb_max_m_s"]
     vd = np.where(vd > neg_climb, vd, neg_climb)
     vd = np.where(has_t | (plan.count > 0), vd, 0.0)
+    if len(po) < n_pairs:  # every pair again: the others none gated in, their memory as it was
+        gin_c, gin = gin, np.zeros(n_pairs, dtype=bool)
+        gin[po] = gin_c
+        full = []
+        for x, x_c in ((nb.has_side, has_side), (nb.side, side), (nb.side_since, since), (nb.gated_at, gated_at)):
+            x = x.copy()
+            x[po] = x_c
+            full.append(x)
+        has_side, side, since, gated_at = full
+    gated_at = np.where(now_all - gated_at < hold_s_all, gated_at, -np.inf)
     return StepOut(tot_n, tot_e, vd, idx, ~has_t, t_s.astype(float), tot_n, tot_e, has_side, side, since,
                    gated_at, gin, caution)
 
