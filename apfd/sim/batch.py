@@ -196,11 +196,25 @@ def _hypot_within(x: np.ndarray, y: np.ndarray, bound: np.ndarray) -> np.ndarray
     return within
 
 
-def _limit(vn: np.ndarray, ve: np.ndarray, max_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """apf.limit, elementwise: scaled to ``max_norm`` where longer; and where it clipped."""
-    clip, norm = _hypot_above(vn, ve, max_norm)
-    scale = max_norm / norm
-    return np.where(clip, vn * scale, vn), np.where(clip, ve * scale, ve), clip
+def _limit(vn: np.ndarray, ve: np.ndarray, max_norm) -> tuple[np.ndarray, np.ndarray]:
+    """apf.limit, elementwise: scaled to ``max_norm`` where longer. In place (pass arrays of
+    your own): the exact hypot and the scaling only where ``x*x + y*y`` leaves it open."""
+    q = vn * vn + ve * ve
+    m = (~(q <= max_norm * max_norm * (1.0 - 1e-9))).nonzero()[0]
+    if len(m):
+        x, y, mx = vn.take(m), ve.take(m), _at(max_norm, m)
+        h = hypot(x, y)
+        scale = np.where(h <= mx, 1.0, mx / h)  # NaN clips (apf.limit's `norm <= max_norm`)
+        vn[m], ve[m] = x * scale, y * scale
+    return vn, ve
+
+
+def _run_starts(x: np.ndarray) -> np.ndarray:
+    """Where ``x`` (grouped, not empty) starts a run of equal values: the first of each."""
+    m = np.empty(len(x), dtype=bool)
+    m[0] = True
+    np.not_equal(x[1:], x[:-1], out=m[1:])
+    return m
 
 
 def _no_closing(c0, c1, nvn, nve, rel_n, rel_e, dist, closing_max, v_max) -> tuple[np.ndarray, np.ndarray]:
@@ -388,23 +402,29 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     # --- mission.advance / mission.target
     idx = progress.astype(np.int64, copy=True)
     last_col = max(plan.north_m.shape[1] - 1, 0)
-    active = idx < plan.count
-    a = active.nonzero()[0]
-    while len(a):  # the vehicles still advancing: within arrival_radius_m of their waypoint
-        j = np.minimum(idx[a], last_col)
-        a = a[_hypot_within(plan.north_m[a, j] - on[a], plan.east_m[a, j] - oe[a], plan.arrival_radius_m[a])]
-        idx[a] += 1
-        a = a[idx[a] < plan.count[a]]
     has_t = idx < plan.count
     j = np.minimum(idx, last_col)
-    tgt_n, tgt_e, tgt_d = plan.north_m[rows, j], plan.east_m[rows, j], plan.down_m[rows, j]
+    tgt_n, tgt_e = plan.north_m[rows, j], plan.east_m[rows, j]
+    dn, de = tgt_n - on, tgt_e - oe
+    a = (has_t & _hypot_within(dn, de, plan.arrival_radius_m)).nonzero()[0]
+    while len(a):  # the vehicles still advancing: within arrival_radius_m of their waypoint
+        idx[a] += 1
+        a = a[idx[a] < plan.count[a]]
+        j = np.minimum(idx[a], last_col)
+        a = a[_hypot_within(plan.north_m[a, j] - on[a], plan.east_m[a, j] - oe[a], plan.arrival_radius_m[a])]
+    if (idx != progress).any():  # someone advanced: its new target
+        has_t = idx < plan.count
+        j = np.minimum(idx, last_col)
+        tgt_n, tgt_e = plan.north_m[rows, j], plan.east_m[rows, j]
+        dn, de = tgt_n - on, tgt_e - oe
+    tgt_d = plan.down_m[rows, j]
     # Done: hold the last waypoint's altitude (tick.step), none: 0.
     last_d = plan.down_m[rows, np.maximum(plan.count - 1, 0)]
 
     v_max = A["v_max"]
     # --- eq. 1
-    to_n = np.where(has_t, tgt_n - on, 0.0)
-    to_e = np.where(has_t, tgt_e - oe, 0.0)
+    to_n = np.where(has_t, dn, 0.0)
+    to_e = np.where(has_t, de, 0.0)
     tdist = hypot(to_n, to_e)  # 0 without a target (hypot(0, 0))
     half = v_max / 2.0
     inner = v_max / (A["ds"] - tdist)
@@ -416,13 +436,16 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     o = nb.owner
     Q = P.take(o)  # the owner's parameters, per pair
     vert_m = Q["vertical_margin_m"]
-    vertical = (vert_m > 0.0) & (np.abs(nb.down_m - od[o]) > vert_m)
+    if isinstance(vert_m, np.ndarray) or vert_m > 0.0:
+        vertical = (vert_m > 0.0) & (np.abs(nb.down_m - od[o]) > vert_m)
+    else:
+        vertical = np.zeros(len(o), dtype=bool)
     # apf.target_occupant / _wait (safe, feature 8): wait at a distance from the nearest
     # neighbour with priority that holds the target
     yield_r = A["yield_radius_m"]
     reach = np.where(yield_r > 0.0, 2.0 * yield_r + apf.RETREAT_M, 0.0)
     near_goal = has_t & (tdist < reach)
-    pk = near_goal.take(o).nonzero()[0]  # the pairs of vehicles near their goal
+    pk = near_goal.take(o).nonzero()[0] if near_goal.any() else o[:0]  # the pairs of vehicles near their goal
     if len(pk):
         op = o[pk]
         off_n = nb.north_m[pk] - tgt_n[op]
@@ -439,7 +462,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             ok_ = o[k]
             first = np.lexsort((k, gap, ok_))  # by vehicle, then gap, then pair order
             of = ok_[first]
-            pick = first[np.r_[True, of[1:] != of[:-1]]]
+            pick = first[_run_starts(of)]
             i, away_n, away_e, gap = ok_[pick], away_n[pick], away_e[pick], gap[pick]
             # apf._wait: Python's max(-half, min(half, x)), towards or away from the occupant
             half = _at(v_max, i) / 2.0
@@ -454,11 +477,19 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     n_pairs = len(o)
     now_all = t_s[o]
     nvn, nve = nb.vn, nb.ve
-    lead = np.minimum(nb.age_s, Q["max_predict_s"])
-    lead = _pmax0(lead)
     predict = Q["predict"]
-    rel_n = on[o] - np.where(predict, nb.north_m + nvn * lead, nb.north_m)
-    rel_e = oe[o] - np.where(predict, nb.east_m + nve * lead, nb.east_m)
+    if isinstance(predict, np.ndarray) or predict:
+        lead = np.minimum(nb.age_s, Q["max_predict_s"])
+        lead = _pmax0(lead)
+    if isinstance(predict, np.ndarray):
+        rel_n = on[o] - np.where(predict, nb.north_m + nvn * lead, nb.north_m)
+        rel_e = oe[o] - np.where(predict, nb.east_m + nve * lead, nb.east_m)
+    elif predict:
+        rel_n = on[o] - (nb.north_m + nvn * lead)
+        rel_e = oe[o] - (nb.east_m + nve * lead)
+    else:
+        rel_n = on[o] - nb.north_m
+        rel_e = oe[o] - nb.east_m
     kind = nb.kind
     adsb = kind == 2
     any_adsb = adsb.any()
@@ -530,6 +561,10 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         use_t = tdist > COINCIDENT_M  # tdist is hypot(to_n, to_e), 0 without a target
         course_n = np.where(use_t, to_n, ovn)
         course_e = np.where(use_t, to_e, ove)
+        course_norm = tdist.copy()
+        nu = (~use_t).nonzero()[0]
+        if len(nu):
+            course_norm[nu] = hypot(ovn[nu], ove[nu])
     if ev.any():  # apf._evade (safe, feature 7): square to the relative velocity, the wider side
         k = np.flatnonzero(ev)
         ok_ = o[k]
@@ -573,7 +608,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         k = np.flatnonzero(tb)
         ok_ = o[k]
         c0, c1 = course_n[ok_], course_e[ok_]
-        cnorm = np.where(use_t[ok_], tdist[ok_], hypot(ovn[ok_], ove[ok_]))
+        cnorm = course_norm[ok_]
         cos_b = (c0 * -dir_n[k] + c1 * -dir_e[k]) / cnorm
         ahead = (cnorm > COINCIDENT_M) & (cos_b > _at(P["cos_front"], ok_))
         vr0 = ovn[ok_] - nvn[k]
@@ -612,14 +647,15 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     gk = np.flatnonzero(gin)
     if len(gk):
         og = o[gk]
-        np.add.at(rep_n, og, dir_n[gk] * mag[gk])  # sequential, in pair order: the scalar sum's order
-        np.add.at(rep_e, og, dir_e[gk] * mag[gk])
-        gv = og[np.r_[True, og[1:] != og[:-1]]]  # the vehicles repelled (pairs are grouped by owner): the others' is 0
-        rep_n[gv], rep_e[gv], _ = _limit(rep_n[gv], rep_e[gv], _at(v_max, gv))
+        # bincount adds sequentially, in pair order, from 0.0: the scalar sum's order
+        rep_n = np.bincount(og, weights=dir_n[gk] * mag[gk], minlength=nv)
+        rep_e = np.bincount(og, weights=dir_e[gk] * mag[gk], minlength=nv)
+        gv = og[_run_starts(og)]  # the vehicles repelled (pairs are grouped by owner): the others' is 0
+        rep_n[gv], rep_e[gv] = _limit(rep_n[gv], rep_e[gv], _at(v_max, gv))
     caution = np.zeros(nv, dtype=bool)
     caution[o[caution_pair]] = True
 
-    tot_n, tot_e, _ = _limit(att_n + rep_n, att_e + rep_e, v_max)
+    tot_n, tot_e = _limit(att_n + rep_n, att_e + rep_e, v_max)
     # apf.coop_closing_max_m_s (safe, feature 1): 0 within coop_guard_m, braking room beyond it
     guard_m, brake = Q["coop_guard_m"], Q["coop_brake_m_s2"]
     closing_max = np.where(d < guard_m, 0.0, np.sqrt(brake * _pmax0(d - guard_m)))
@@ -642,7 +678,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             a = np.flatnonzero((dist > COINCIDENT_M) & ~(away >= need))
             if not len(a):
                 break
-            f = a[np.r_[True, i[a][1:] != i[a][:-1]]]  # the first acting guard of each vehicle
+            f = a[_run_starts(i[a])]  # the first acting guard of each vehicle
             fi, kf = i[f], kc[f]
             tot_n[fi], tot_e[fi] = _no_closing(tot_n[fi], tot_e[fi], nvn[kf], nve[kf], rel_n[kf], rel_e[kf],
                                                d_true[kf], closing_max[kf], _at(v_max, fi))
@@ -682,12 +718,12 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             tot_n[i], tot_e[i] = apf.guard_all((float(tot_n[i]), float(tot_e[i])), guards, float(_at(v_max, i)))
     if caution_pair.any():
         ci = caution.nonzero()[0]
-        tot_n[ci], tot_e[ci], _ = _limit(tot_n[ci], tot_e[ci], _at(A["stale_speed_m_s"], ci))
+        tot_n[ci], tot_e[ci] = _limit(tot_n[ci], tot_e[ci], _at(A["stale_speed_m_s"], ci))
     accel = A["accel_limit_m_s2"]
     rate = (accel > 0.0) & ~np.isnan(last_t_s)
     if rate.any():
         dt = _pmax0(t_s - last_t_s)
-        sn_, se_, _ = _limit(tot_n - last_cmd_n, tot_e - last_cmd_e, accel * dt)
+        sn_, se_ = _limit(tot_n - last_cmd_n, tot_e - last_cmd_e, accel * dt)
         tot_n = np.where(rate, last_cmd_n + sn_, tot_n)
         tot_e = np.where(rate, last_cmd_e + se_, tot_e)
 
