@@ -62,7 +62,8 @@ def random_params(rng: random.Random) -> ApfParams:
     return ApfParams(**values)
 
 
-def random_case(rng: random.Random, vid: int, params: ApfParams | None = None):
+def random_case(rng: random.Random, vid: int, params: ApfParams | None = None,
+                kinds: tuple[str, ...] = ("beacon", "noncoop", "adsb")):
     params = params or random_params(rng)
     own = OwnState(rng.uniform(-50, 50), rng.uniform(-50, 50), -rng.uniform(5, 15),
                    rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-1, 1))
@@ -81,7 +82,7 @@ def random_case(rng: random.Random, vid: int, params: ApfParams | None = None):
                                        own.down_m + rng.choice([0.0, rng.uniform(-30, 30)]),
                                        rng.uniform(-12, 12), rng.uniform(-12, 12), 0.0,
                                        rng.choice([0.0, rng.uniform(0, 0.3), rng.uniform(0, 3)]),
-                                       rng.choice(["beacon", "noncoop", "adsb"])))
+                                       rng.choice(kinds)))
     remembered = ids + [61, 62]  # memory about neighbours no longer passed is dropped
     sides = tuple((sid, rng.choice([-1, 0, 1]), t - rng.uniform(0, 8)) for sid in remembered if rng.random() < 0.4)
     gated = tuple((sid, t - rng.uniform(0, 6)) for sid in remembered if rng.random() < 0.4)
@@ -125,13 +126,16 @@ def batch_inputs(cases):
             np.array([inp.memory.last_command[1] for inp in inputs]), nb)
 
 
-@pytest.mark.parametrize("shared", [False, True], ids=["own-params", "shared-params"])
-def test_commands_equal_tick_step_on_random_states(shared):
+@pytest.mark.parametrize("shared, kinds", [(False, None), (True, None), (True, ("beacon", "noncoop"))],
+                         ids=["own-params", "shared-params", "shared-params-no-adsb"])
+def test_commands_equal_tick_step_on_random_states(shared, kinds):
     """Each state with its own random parameters, then all with one random set (a row the same
-    for every vehicle is read as one scalar: that path too)."""
+    for every vehicle is read as one scalar: that path too), and that without ADS-B traffic
+    (the per-kind margins and horizons uniform as well)."""
     rng = random.Random(13)
     params = [random_params(rng) for _ in range(40)] if shared else [None]
-    cases = [random_case(rng, vid, params[vid % len(params)] if shared else None) for vid in range(600)]
+    cases = [random_case(rng, vid, params[vid % len(params)] if shared else None, *([kinds] if kinds else []))
+             for vid in range(600)]
     if shared:  # 40 batches of 15 states, one parameter set each
         for k in range(40):
             part = [c for i, c in enumerate(cases) if i % 40 == k]

@@ -685,7 +685,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
             at = np.full(nv, len(kc))  # per vehicle: where its acting guard was (none: all judged)
             at[fi] = f
             kc = kc[np.arange(len(kc)) > at[i]]
-        radius = Q["ds"] + margin
+        radius = np.broadcast_to(Q["ds"] + margin, o.shape)  # per pair (both may be uniform scalars)
         # the guards apf.compute keeps: a non-avoider's guard goes before braking room
         kg = np.flatnonzero((ev | (cg & (closing_max <= 0.0))) & mixed[o])
         og = o[kg]
