@@ -1116,9 +1116,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     remaining = np.bincount(F.group[flying], minlength=G)
     running = np.ones(G, dtype=bool)  # the group's loop still runs
     end_t = np.zeros(G)
-    # (vehicle indices, one row of TRACK_FIELDS per vehicle), in time order: the 10 Hz samples
-    # and the touchdown samples as they happen
-    samples: list[tuple[np.ndarray, np.ndarray]] = []
+    # (time, vehicle indices, their fields of TRACK_FIELDS from north_m on), in time order: the
+    # 10 Hz samples and the touchdown samples as they happen
+    samples: list[tuple[float, np.ndarray, list[np.ndarray | None]]] = []
     pending: dict[int, list[tuple]] = defaultdict(list)
     ctr = 0  # creation order of deliveries (the scalar engine's offer order within a step)
     # model constants, through math as model.step computes them
@@ -1485,10 +1485,8 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         return hit if idx is None else idx[hit]
 
     def record(t: float, sel: np.ndarray) -> None:
-        # Rows, not columns: collecting them by vehicle at the end moves one row per sample.
-        samples.append((sel, np.stack((np.full(len(sel), t), F.north_m[sel], F.east_m[sel], F.down_m[sel],
-                                       F.vn_m_s[sel], F.ve_m_s[sel], F.vd_m_s[sel], ~F.landed[sel],
-                                       F.progress[sel]), axis=1)))
+        samples.append((t, sel, list(a.take(sel) for a in (F.north_m, F.east_m, F.down_m, F.vn_m_s, F.ve_m_s,
+                                                          F.vd_m_s, F.landed, F.progress))))
 
     telemetry(np.flatnonzero(F.present))
     k = -int(fast.WARMUP_S * fast.PHYSICS_HZ)
@@ -1576,33 +1574,44 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
 
 
 def _results(F: _Fleet, scenarios, seeds, samples, end_t, cnt, counters, wall_each) -> list[RunResult]:
-    # Every sample row moved once, to its vehicle's place: a vehicle's samples are laid out
-    # one after another in the order they were taken (``samples`` is in time order).
-    counts = np.bincount(np.concatenate([sel for sel, _ in samples]) if samples else np.zeros(0, dtype=np.int64),
-                         minlength=len(F.id))
+    # Every sample moved once, to its vehicle's place: a vehicle's samples are laid out one
+    # after another in the order they were taken (``samples`` is in time order). One field at
+    # a time, through one buffer: memory touched for the first time costs more than the
+    # scatter, and each field's samples are freed once moved (the tracks' arrays reuse it).
+    counts = np.zeros(len(F.id), dtype=np.int64)
+    for _, sel, _ in samples:
+        counts[sel] += 1
     first = np.cumsum(counts) - counts
-    taken = first.copy()  # per vehicle: where its next sample goes
-    by_vehicle = np.empty((int(counts.sum()), len(_TRACK_FIELDS)))
-    for sel, rows in samples:
-        by_vehicle[taken[sel]] = rows
+    dest = []  # per sample call: where its vehicles' samples go
+    taken = first.copy()
+    for _, sel, _ in samples:
+        dest.append(taken.take(sel))
         taken[sel] += 1
+    tracks: list[list[tuple[int, Track]]] = []  # per run: (vehicle index, track)
+    for g, scen in enumerate(scenarios):
+        tracks.append([(g * F.size + i, F.vehicles[g * F.size + i].track) for i in range(len(scen.vehicles))])
+    buf = np.empty(int(counts.sum()))
+    for f, (name, dtype) in enumerate(_TRACK_FIELDS):
+        col = buf.view(dtype)[:len(buf)]
+        for d, (t, _, c) in zip(dest, samples):
+            # record's fields are the track's from north_m on (airborne from ``landed``)
+            col[d] = t if f == 0 else ~c[f - 1] if name == "airborne" else c[f - 1]
+            if f:
+                c[f - 1] = None
+        for run in tracks:
+            for v, tr in run:
+                getattr(tr, name).frombytes(memoryview(col[first[v]:first[v] + counts[v]]).cast("B"))
     out = []
     for g, (scen, seed) in enumerate(zip(scenarios, seeds)):
-        tracks = {}
-        for i, spec in enumerate(scen.vehicles):
-            v = g * F.size + i
-            tr: Track = F.vehicles[v].track
-            cols = by_vehicle[first[v]:first[v] + counts[v]].T  # one vehicle's: small enough to stay in cache
-            for (name, dtype), c in zip(_TRACK_FIELDS, cols):
-                getattr(tr, name).frombytes(c.astype(dtype).tobytes())
+        for v, tr in tracks[g]:
             if not math.isnan(F.t_landed[v]):
                 tr.t_landed_s = float(F.t_landed[v])
-            tracks[spec.id] = tr
         c = {k: int(a_[g]) for k, a_ in cnt.items()}
         c.update(counters[g])
         info = {**F.info[g], "timed_out": bool(any(F.alive[g * F.size + i] for i, s in enumerate(scen.vehicles)
                                                     if not s.hover)),
                 "physics_hz": fast.PHYSICS_HZ, "control_hz": fast.CONTROL_HZ, "beacon_hz": fast.BEACON_HZ,
                 "telemetry_hz": fast.TELEMETRY_HZ, "batch_runs": F.groups}
-        out.append(RunResult(scen.name, "batch", seed, tracks, max(0.0, float(end_t[g])), wall_each, None, c, info))
+        out.append(RunResult(scen.name, "batch", seed, {tr.vehicle_id: tr for _, tr in tracks[g]},
+                             max(0.0, float(end_t[g])), wall_each, None, c, info))
     return out
