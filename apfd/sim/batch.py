@@ -758,12 +758,17 @@ _K = {name: np.uint64(v) for name, v in (("gold", 0x9E3779B97F4A7C15), ("m1", 0x
                                           ("snd", 0xABA0B3A5F1B5A9C5), ("rcv", 0x8CB92BA72F3D8DD7))}
 
 
-def _u(seed_key: np.ndarray, kind: int, sender: np.ndarray, receiver: np.ndarray, seq: np.ndarray) -> np.ndarray:
-    """fast._u elementwise: uint64 arithmetic wraps modulo 2**64 as the scalar masks."""
+def _pair_key(seed_key: np.ndarray, sender: np.ndarray, receiver: np.ndarray) -> np.ndarray:
+    """The part of fast._u's sum that one (run, sender, receiver) keeps for every beacon."""
     with np.errstate(over="ignore"):
-        x = (seed_key + np.uint64(kind) * _K["kind"] + sender.astype(np.uint64) * _K["snd"]
-             + receiver.astype(np.uint64) * _K["rcv"] + seq.astype(np.uint64) * _K["gold"])
-        x = x + _K["gold"]
+        return seed_key + sender.astype(np.uint64) * _K["snd"] + receiver.astype(np.uint64) * _K["rcv"]
+
+
+def _u(pair_key: np.ndarray, kind: int, seq: np.ndarray) -> np.ndarray:
+    """fast._u elementwise (``pair_key`` from :func:`_pair_key`): uint64 arithmetic wraps modulo
+    2**64 as the scalar masks, so the sum may be taken in any order."""
+    with np.errstate(over="ignore"):
+        x = pair_key + seq.astype(np.uint64) * _K["gold"] + (np.uint64(kind) * _K["kind"] + _K["gold"])
         x = (x ^ (x >> np.uint64(30))) * _K["m1"]
         x = (x ^ (x >> np.uint64(27))) * _K["m2"]
         x = x ^ (x >> np.uint64(31))
@@ -935,6 +940,17 @@ class _Fleet:
         self.col_vehicle = (order + (np.arange(g_n) * size)[:, None])  # (group, column) -> vehicle
         self.col_of = np.empty(V, dtype=np.int64)
         self.col_of[self.col_vehicle.ravel()] = np.tile(np.arange(size), g_n)
+        # Per (sender, receiver slot), flat (sender * size + slot), for each kind of beacon fault
+        # a run draws: the pairs, fast._u's key for them and the probability.
+        pv = np.repeat(np.arange(V), size)
+        pw = self.group.take(pv) * size + np.tile(np.arange(size), V)
+        pair = present.take(pv) & present.take(pw) & (pv != pw)
+        self.fault_draws = {}
+        for kind, prob in (("loss", self.loss), ("dup", self.dup), ("reorder", self.reorder)):
+            fp = np.flatnonzero(pair & (prob.take(self.group.take(pv)) > 0))
+            gp = self.group.take(pv.take(fp))
+            self.fault_draws[kind] = (fp, _pair_key(self.seed_key.take(gp), self.id.take(pv.take(fp)),
+                                                    self.id.take(pw.take(fp))), prob.take(gp))
         shape = (V, size)
         self.held_seq = np.zeros(shape, dtype=np.int64)  # 0: no entry (sequence numbers start at 1)
         self.rx_s = np.zeros(shape)
@@ -1136,6 +1152,30 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         own["vd"][sel] = F.vd_m_s[sel]
         own["speed"][sel] = hypot(F.vn_m_s[sel], F.ve_m_s[sel])
 
+    # Beacon faults (fast._u) depend only on the run, the sender, the receiver and the
+    # sequence number: drawn for every faulty pair's next beacon once per beacon period (each
+    # vehicle sends once in it), not per step. Per pair: lost, duplicated, and the extra delay
+    # of each copy when reordered (0: not).
+    drawn_lost = np.zeros(V * size, dtype=bool)
+    drawn_dup = np.zeros(V * size, dtype=bool)
+    drawn_extra = np.zeros((2, V * size), dtype=np.int64)
+
+    def draw_faults() -> None:
+        for kind, (fp, key, prob) in F.fault_draws.items():
+            if not len(fp):
+                continue
+            seq = F.seq.take(fp // size) + 1
+            if kind == "loss":
+                drawn_lost[fp] = _u(key, 1, seq) < prob
+            elif kind == "dup":
+                drawn_dup[fp] = _u(key, 2, seq) < prob
+            else:
+                lo, hi = fast.REORDER_DELAY_S
+                for c in (0, 1):
+                    hit = _u(key, 3 + c, seq) < prob
+                    extra = np.ceil((lo + (hi - lo) * _u(key, 5 + c, seq)) * fast.PHYSICS_HZ - 1e-9).astype(np.int64)
+                    drawn_extra[c, fp] = np.where(hit, extra, 0)
+
     def send(senders: np.ndarray, k: int) -> None:
         nonlocal ctr
         F.seq[senders] += 1
@@ -1157,52 +1197,40 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             return
         i_s = f // size
         s, gg = senders.take(i_s), g.take(i_s)
-        r = gg * size + (f - i_s * size)
+        j = f - i_s * size
+        r = gg * size + j
+        pair = s * size + j
         seq = F.seq.take(s)
-        delay = F.delay_steps.take(g)
-        if not F.faulty.take(g).any() and delay.min() == delay.max():  # nothing to draw, one due step
+        delay = F.delay_steps.take(gg)
+        if not F.faulty.take(gg).any() and delay.min() == delay.max():  # nothing drawn, one due step
             order = ctr + np.arange(len(s))
             ctr += len(s)
             pending[k + int(delay[0])].append((r, F.col_of.take(s), seq, order, False))
             return
-        sid, rid = F.id[s], F.id[r]
-        lossy = F.loss[gg] > 0
-        if lossy.any():
-            lost = lossy & (_u(F.seed_key[gg], 1, sid, rid, seq) < F.loss[gg])
+        lost = drawn_lost.take(pair)
+        if lost.any():
             np.add.at(cnt["lost"], gg[lost], 1)
             keep = ~lost
-            s, r, gg, seq, sid, rid = s[keep], r[keep], gg[keep], seq[keep], sid[keep], rid[keep]
+            s, r, gg, seq, pair, delay = (x.compress(keep) for x in (s, r, gg, seq, pair, delay))
         c = np.zeros(len(s), dtype=np.int64)  # copy c of each delivery; order: sender, receiver, copy
-        dupe = F.dup[gg] > 0
-        if dupe.any():
-            copies = np.where(dupe & (_u(F.seed_key[gg], 2, sid, rid, seq) < F.dup[gg]), 2, 1)
-            np.add.at(cnt["duplicated"], gg, copies - 1)
+        dupe = drawn_dup.take(pair)
+        twice = bool(dupe.any())
+        if twice:
+            copies = 1 + dupe
+            np.add.at(cnt["duplicated"], gg[dupe], 1)
             rep = np.repeat(np.arange(len(s)), copies)
             c = np.arange(len(rep)) - np.repeat(np.cumsum(copies) - copies, copies)
-            s, r, gg, seq, sid, rid = s[rep], r[rep], gg[rep], seq[rep], sid[rep], rid[rep]
-        due = k + F.delay_steps[gg]
-        ro = F.reorder[gg] > 0
-        if ro.any():
-            lo, hi = fast.REORDER_DELAY_S
-            u_kind = np.where(c == 0, 3, 4)
-            hit = np.zeros(len(s), dtype=bool)
-            extra = np.zeros(len(s), dtype=np.int64)
-            for kind in (3, 4):
-                m = ro & (u_kind == kind)
-                if m.any():
-                    hit[m] = _u(F.seed_key[gg[m]], kind, sid[m], rid[m], seq[m]) < F.reorder[gg[m]]
-            for kind in (5, 6):
-                m = hit & (u_kind == kind - 2)
-                if m.any():
-                    u = _u(F.seed_key[gg[m]], kind, sid[m], rid[m], seq[m])
-                    extra[m] = np.ceil((lo + (hi - lo) * u) * fast.PHYSICS_HZ - 1e-9).astype(np.int64)
+            s, r, gg, seq, pair, delay = (x.take(rep) for x in (s, r, gg, seq, pair, delay))
+        extra = drawn_extra.ravel().take(c * (V * size) + pair)
+        hit = extra > 0
+        if hit.any():
             np.add.at(cnt["reordered"], gg[hit], 1)
-            due = due + extra
+            twice = True
+        due = k + delay + extra
         order = ctr + np.arange(len(s))
         ctr += len(s)
         # deliver() may skip its sort where no (receiver, sender) can be offered twice in a step:
         # one send per sender and step, so only duplicates and reordering make that possible
-        twice = bool(dupe.any() or ro.any())
         if len(due) and due.min() == due.max():  # no delay or reordering in this batch: one due step
             pending[int(due[0])].append((r, F.col_of.take(s), seq, order, twice))
             return
@@ -1525,6 +1553,8 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             if not running.any():
                 break
         telemetry(np.flatnonzero(live & tel_m[k % fast.TEL_STEPS]))
+        if k % fast.BCN_STEPS == 0:
+            draw_faults()
         senders = np.flatnonzero(live & bcn_m[k % fast.BCN_STEPS])
         if len(senders):
             send(senders, k)
