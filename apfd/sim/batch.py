@@ -889,7 +889,7 @@ class _Fleet:
         self.hover = col(lambda v: v.hover, bool, False)
         self.start_s = col(lambda v: v.start_s, float, math.inf)  # its daemon starts the mission then
         self.receiver = present & self.avoid & ~self.hover
-        self.noncoop = ~(self.avoid & ~self.hover)  # what a receiver learns from the beacon
+        self.noncoop = (~(self.avoid & ~self.hover)).astype(np.int64)  # what a receiver learns from the beacon
         self.tel_phase = col(lambda v: v.tel_phase, np.int64)
         self.ctl_phase = col(lambda v: v.ctl_phase, np.int64)
         self.bcn_phase = col(lambda v: v.bcn_phase, np.int64)
@@ -940,6 +940,7 @@ class _Fleet:
         self.col_vehicle = (order + (np.arange(g_n) * size)[:, None])  # (group, column) -> vehicle
         self.col_of = np.empty(V, dtype=np.int64)
         self.col_of[self.col_vehicle.ravel()] = np.tile(np.arange(size), g_n)
+        self.col_sender = self.col_vehicle.take(self.group, axis=0).ravel()  # (receiver, column) -> sender
         # Per (sender, receiver slot), flat (sender * size + slot), for each kind of beacon fault
         # a run draws: the pairs, fast._u's key for them and the probability.
         pv = np.repeat(np.arange(V), size)
@@ -1143,14 +1144,11 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     land_high = vp.LAND_SPEED_HIGH_M_S if vp.LAND_SPEED_HIGH_M_S > 0.0 else vp.WPNAV_SPEED_DN_M_S
 
     def telemetry(sel: np.ndarray) -> None:
-        own = F.own
-        own["n"][sel] = np.where(F.has_gps[sel], F.north_m[sel] + F.gps_n[sel], F.north_m[sel])
-        own["e"][sel] = np.where(F.has_gps[sel], F.east_m[sel] + F.gps_e[sel], F.east_m[sel])
-        own["d"][sel] = F.down_m[sel]
-        own["vn"][sel] = F.vn_m_s[sel]
-        own["ve"][sel] = F.ve_m_s[sel]
-        own["vd"][sel] = F.vd_m_s[sel]
-        own["speed"][sel] = hypot(F.vn_m_s[sel], F.ve_m_s[sel])
+        n, e, vn, ve = F.north_m.take(sel), F.east_m.take(sel), F.vn_m_s.take(sel), F.ve_m_s.take(sel)
+        gps = F.has_gps.take(sel)
+        # whole rows of own_m (OWN_ROWS) at once
+        F.own_m[sel] = np.stack((np.where(gps, n + F.gps_n.take(sel), n), np.where(gps, e + F.gps_e.take(sel), e),
+                                 F.down_m.take(sel), vn, ve, F.vd_m_s.take(sel), hypot(vn, ve)), axis=1)
 
     # Beacon faults (fast._u) depend only on the run, the sender, the receiver and the
     # sequence number: drawn for every faulty pair's next beacon once per beacon period (each
@@ -1243,7 +1241,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         for a, b, d in zip(at.tolist(), at[1:].tolist() + [len(ds)], ds.take(at).tolist()):
             pending[d].append((r[a:b], col[a:b], seq[a:b], order[a:b], twice))
 
-    def deliver(k: int, t: float) -> None:
+    def deliver(k: int, t: float, live: np.ndarray) -> None:
         items = pending.pop(k, None)
         if not items:
             return
@@ -1255,9 +1253,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             seq = np.concatenate([x[2] for x in items])
             order = np.concatenate([x[3] for x in items])
             twice = any(x[4] for x in items)
-        live = F.alive.take(r) & running.take(F.group.take(r))
-        if not live.all():
-            r, col, seq, order = (x.compress(live) for x in (r, col, seq, order))
+        ok = live.take(r)
+        if not ok.all():
+            r, col, seq, order = (x.compress(ok) for x in (r, col, seq, order))
         if not len(r):
             return
         cnt_v["deliveries"] += np.bincount(r, minlength=V)
@@ -1274,12 +1272,16 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             bflat, bseq, border, br = flat, seq, order, r
         held = F.held_seq.ravel()
         h = held.take(bflat)
+        if not can_fill:  # every newer beacon is taken (the entry counts matter only where a table can fill)
+            acc = (bseq > h).nonzero()[0]
+            bf = bflat.take(acc)
+            held[bf] = bseq.take(acc)
+            F.rx_s.ravel()[bf] = t
+            return
         new = h == 0
-        full = np.zeros(V, dtype=bool)
         refuse = np.zeros(len(br), dtype=bool)
-        if can_fill:
-            need = np.bincount(br[new], minlength=V)
-            full = (F.entries + need) > max_senders
+        need = np.bincount(br[new], minlength=V)
+        full = (F.entries + need) > max_senders
         if full.any():
             # A table that is full and holds no timed-out entry refuses every sender it does not
             # hold, in any order (updates only refresh entries: nothing can be evicted during this
@@ -1299,8 +1301,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         acc = ~slow & ~refuse & (bseq > h)
         held[bflat[acc]] = bseq[acc]
         F.rx_s.ravel()[bflat[acc]] = t
-        if can_fill:  # least recently updated: only eviction reads it
-            F.upd.ravel()[bflat[acc]] = k * (1 << 40) + border[acc]
+        F.upd.ravel()[bflat[acc]] = k * (1 << 40) + border[acc]  # least recently updated: for eviction
         F.entries += np.bincount(br[acc & new], minlength=V)
         if slow.any():  # a receiver whose table may fill up: NeighborTable.offer, one by one
             sl = full[r]
@@ -1348,11 +1349,12 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             expired = rx < t - timeout
             if expired.any():  # NeighborTable's expiry at the receiver's tick
                 F.held_seq.ravel()[flat[expired]] = 0
-                F.entries -= np.bincount(veh[expired], minlength=V)
+                if can_fill:
+                    F.entries -= np.bincount(veh[expired], minlength=V)
                 live_ = ~expired
                 ri, cj, veh, flat, seq_h, rx = (x.compress(live_) for x in (ri, cj, veh, flat, seq_h, rx))
             owner = av.nonzero()[0].take(ri)
-            snd = F.col_vehicle.ravel().take(F.group.take(veh) * size + cj)
+            snd = F.col_sender.take(flat)
             B = F.bcn.take(snd * F.ring + seq_h % F.ring, axis=0)  # one row per pair: OWN_ROWS
             keep = None
             cut_enabled = F.cut_enabled.take(veh)
@@ -1396,7 +1398,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             else:
                 pairs_o, pflat = owner, flat
             nb = Pairs(pairs_o, F.id.take(snd), B[:, 0], B[:, 1], B[:, 2], B[:, 3], B[:, 4], _pmax0(t - rx),
-                       F.noncoop.take(snd).astype(np.int64), F.has_side.ravel().take(pflat),
+                       F.noncoop.take(snd), F.has_side.ravel().take(pflat),
                        F.side.ravel().take(pflat), F.side_since.ravel().take(pflat),
                        F.gated_at.ravel().take(pflat), B[:, 6])
             cnt_v["neighbors_passed"] += np.bincount(veh, minlength=V)
@@ -1404,11 +1406,12 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             nb = Pairs(*([np.zeros(0, dtype=np.int64)] * 2 + [np.zeros(0)] * 6 + [np.zeros(0, dtype=np.int64)]
                          + [np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int8), np.zeros(0), np.zeros(0)]))
         O = F.own_m.take(tick, axis=0)
+        plan = F.plan
         out = step_batch(np.full(nt, t), Own(O[:, 0], O[:, 1], O[:, 2], O[:, 3], O[:, 4]),
-                         F.id[tick], F.progress[tick],
-                         Mission(F.plan.north_m[tick], F.plan.east_m[tick], F.plan.down_m[tick], F.plan.count[tick],
-                                 F.plan.arrival_radius_m[tick]),
-                         F.P.take(tick), F.last_t[tick], F.last_cn[tick], F.last_ce[tick], nb)
+                         F.id.take(tick), F.progress.take(tick),
+                         Mission(plan.north_m.take(tick, axis=0), plan.east_m.take(tick, axis=0),
+                                 plan.down_m.take(tick, axis=0), plan.count.take(tick), plan.arrival_radius_m.take(tick)),
+                         F.P.take(tick), F.last_t.take(tick), F.last_cn.take(tick), F.last_ce.take(tick), nb)
         cnt_v["ticks"][tick] += 1
         # the new memory: rows of the ticking vehicles are replaced by what the tick kept
         F.has_side[tick] = False
@@ -1424,14 +1427,18 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         F.last_t[tick], F.last_cn[tick], F.last_ce[tick] = out.last_t_s, out.last_cmd_n, out.last_cmd_e
         # model.set_velocity_setpoint (GUIDED: every ticking vehicle is)
         finite = np.isfinite(out.cmd_n) & np.isfinite(out.cmd_e) & np.isfinite(out.cmd_d)
-        sp = tick[finite]
-        F.sp_vn_m_s[sp], F.sp_ve_m_s[sp], F.sp_vd_m_s[sp] = out.cmd_n[finite], out.cmd_e[finite], out.cmd_d[finite]
-        cn, ce = out.cmd_n[finite], out.cmd_e[finite]
+        if finite.all():
+            sp, cn, ce, cd = tick, out.cmd_n, out.cmd_e, out.cmd_d
+        else:
+            sp, cn, ce, cd = tick[finite], out.cmd_n[finite], out.cmd_e[finite], out.cmd_d[finite]
+        F.sp_vn_m_s[sp], F.sp_ve_m_s[sp], F.sp_vd_m_s[sp] = cn, ce, cd
         over, speed = _hypot_above(cn, ce, vp.WPNAV_SPEED_M_S)  # model.step's clip (its `> vmax`)
         F.spc_n[sp] = np.where(over, cn * vp.WPNAV_SPEED_M_S / speed, cn)
         F.spc_e[sp] = np.where(over, ce * vp.WPNAV_SPEED_M_S / speed, ce)
         F.sp_age_s[sp] = 0.0
         F.guided_velocity[sp] = ~F.landed[sp]
+        if not out.mission_done.any():
+            return
         # mission done: LAND (model.set_mode)
         done = tick[out.mission_done]
         F.mode[done] = int(Mode.LAND)
@@ -1489,9 +1496,10 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         hold = sel & ~(fly | land)
         if hold.any():  # hovering vehicles hold their altitude (ArduPilot's sqrt controller)
             vd_t[hold] = _sqrt_controller(target_down[hold] - down[hold], vp.PSC_POSZ_P, vp.WPNAV_ACCEL_Z_M_S2)
-        vd_t = np.where(vd_t < -vp.PILOT_SPEED_UP_M_S, -vp.PILOT_SPEED_UP_M_S, np.where(vd_t > speed_dn, speed_dn, vd_t))
+        # model.step's clips, x < lo -> lo, x > hi -> hi (lo < hi; NaN stays NaN), in place
+        vd_t = np.minimum(np.maximum(vd_t, -vp.PILOT_SPEED_UP_M_S, out=vd_t), speed_dn, out=vd_t)
         az = (vd_t - vd0) * z_gain / DT
-        az = np.where(az > vp.WPNAV_ACCEL_Z_M_S2, vp.WPNAV_ACCEL_Z_M_S2, np.where(az < -vp.WPNAV_ACCEL_Z_M_S2, -vp.WPNAV_ACCEL_Z_M_S2, az))
+        az = np.minimum(np.maximum(az, -vp.WPNAV_ACCEL_Z_M_S2, out=az), vp.WPNAV_ACCEL_Z_M_S2, out=az)
         vd = vd0 + az * DT
         north = get(F.north_m) + 0.5 * (vn0 + vn) * DT
         east = get(F.east_m) + 0.5 * (ve0 + ve) * DT
@@ -1558,7 +1566,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         senders = np.flatnonzero(live & bcn_m[k % fast.BCN_STEPS])
         if len(senders):
             send(senders, k)
-        deliver(k, t)
+        deliver(k, t, live)
         if k >= 0:
             tick = np.flatnonzero(live & ctl_m[k % fast.CTL_STEPS] & ~F.hover & ~F.landing & (t >= F.start_s))
             if len(tick):
