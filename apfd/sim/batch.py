@@ -217,17 +217,22 @@ def _run_starts(x: np.ndarray) -> np.ndarray:
     return m
 
 
-def _no_closing(c0, c1, nvn, nve, rel_n, rel_e, dist, closing_max, v_max) -> tuple[np.ndarray, np.ndarray]:
-    """apf._no_closing elementwise (the command ``(c0, c1)``, the neighbour's velocity, rel, distance)."""
+def _coop_need(nvn, nve, rel_n, rel_e, dist, closing_max) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """apf._no_closing's unit vector from the neighbour to us and its need (apf._coop_need_m_s),
+    elementwise: what does not depend on the command. It acts where ``dist > COINCIDENT_M``
+    and ``not command . (un, ue) >= need``; then :func:`_no_closing`."""
     un, ue = rel_n / dist, rel_e / dist  # from it to us
-    away = c0 * un + c1 * ue
-    need = nvn * un + nve * ue - 2.0 * closing_max  # apf._coop_need_m_s
+    need = nvn * un + nve * ue - 2.0 * closing_max
     need = np.where(need > -closing_max, need, -closing_max)
-    act = (dist > COINCIDENT_M) & ~(away >= need)
+    return un, ue, need
+
+
+def _no_closing(c0, c1, un, ue, away, need, v_max) -> tuple[np.ndarray, np.ndarray]:
+    """apf._no_closing elementwise where it acts (see :func:`_coop_need`; ``away`` is the command
+    ``(c0, c1)`` along ``(un, ue)``): the command moved to ``need``, within v_max."""
     cn, ce = c0 + (need - away) * un, c1 + (need - away) * ue
     vm2 = v_max * v_max
-    out_n, out_e = np.where(act, cn, c0), np.where(act, ce, c1)
-    past = np.flatnonzero(act & ~(cn * cn + ce * ce <= vm2))
+    past = np.flatnonzero(~(cn * cn + ce * ce <= vm2))
     if len(past):  # pushed past v_max: the radial part kept, the part across scaled
         vm = _at(v_max, past)
         nd = need[past]
@@ -237,9 +242,9 @@ def _no_closing(c0, c1, nvn, nve, rel_n, rel_e, dist, closing_max, v_max) -> tup
         tnorm = hypot(tn, te)
         room = np.sqrt(_at(vm2, past) - nd * nd)
         scale = np.where(tnorm > room, room / tnorm, 1.0)
-        out_n[past] = nd * u0 + tn * scale
-        out_e[past] = nd * u1 + te * scale
-    return out_n, out_e
+        cn[past] = nd * u0 + tn * scale
+        ce[past] = nd * u1 + te * scale
+    return cn, ce
 
 
 def _pmax0(x: np.ndarray) -> np.ndarray:
@@ -667,24 +672,24 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         # apfd vehicles alone: guard_all is apf._no_closing in turn. A guard the command already
         # meets returns it unchanged, so per vehicle only the first guard that acts (after the one
         # applied last) changes it: each round applies that one guard of every vehicle at once.
-        while len(kc):
+        if len(kc):
             i = o[kc]  # grouped by owner, in pair order
             dist = d_true[kc]
-            un, ue = rel_n[kc] / dist, rel_e[kc] / dist
-            away = tot_n[i] * un + tot_e[i] * ue
-            cmax = closing_max[kc]
-            need = nvn[kc] * un + nve[kc] * ue - 2.0 * cmax  # as _no_closing
-            need = np.where(need > -cmax, need, -cmax)
-            a = np.flatnonzero((dist > COINCIDENT_M) & ~(away >= need))
-            if not len(a):
-                break
-            f = a[_run_starts(i[a])]  # the first acting guard of each vehicle
-            fi, kf = i[f], kc[f]
-            tot_n[fi], tot_e[fi] = _no_closing(tot_n[fi], tot_e[fi], nvn[kf], nve[kf], rel_n[kf], rel_e[kf],
-                                               d_true[kf], closing_max[kf], _at(v_max, fi))
-            at = np.full(nv, len(kc))  # per vehicle: where its acting guard was (none: all judged)
-            at[fi] = f
-            kc = kc[np.arange(len(kc)) > at[i]]
+            un, ue, need = _coop_need(nvn[kc], nve[kc], rel_n[kc], rel_e[kc], dist, closing_max[kc])
+            judged = ~(dist > COINCIDENT_M)  # a guard that returns the command as it is
+            pos = np.arange(len(kc))
+            while True:
+                away = tot_n[i] * un + tot_e[i] * ue
+                a = np.flatnonzero(~judged & ~(away >= need))
+                if not len(a):
+                    break
+                f = a[_run_starts(i[a])]  # the first acting guard of each vehicle
+                fi = i[f]
+                tot_n[fi], tot_e[fi] = _no_closing(tot_n[fi], tot_e[fi], un[f], ue[f], away[f], need[f],
+                                                   _at(v_max, fi))
+                at = np.full(nv, len(kc))  # per vehicle: where its acting guard was (none: all judged)
+                at[fi] = f
+                judged |= pos <= at[i]
         radius = np.broadcast_to(Q["ds"] + margin, o.shape)  # per pair (both may be uniform scalars)
         # the guards apf.compute keeps: a non-avoider's guard goes before braking room
         kg = np.flatnonzero((ev | (cg & (closing_max <= 0.0))) & mixed[o])
@@ -1357,11 +1362,18 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             snd = F.col_sender.take(flat)
             B = F.bcn.take(snd * F.ring + seq_h % F.ring, axis=0)  # one row per pair: OWN_ROWS
             keep = None
-            cut_enabled = F.cut_enabled.take(veh)
-            if len(flat) and cut_enabled.any():
-                C = F.cut_m.take(veh, axis=0)
-                base, ttr, margin, pred = C[:, 0], C[:, 1], C[:, 2], C[:, 3]
-                closing = F.cut_closing.take(veh)
+            en_r = F.cut_enabled.take(rows)
+            if len(flat) and en_r.any():
+                # the cutoff's parameters per receiver; one scalar each where the ticking vehicles
+                # share them (a swarm, or the Monte Carlo's runs of one model)
+                cut_r = F.cut_m.take(rows, axis=0)
+                cl_r = F.cut_closing.take(rows)
+                if en_r.all() and (cut_r == cut_r[0]).all() and (cl_r == cl_r[0]).all():
+                    base, ttr, margin, pred = cut_r[0]
+                    closing, cut_enabled = cl_r[0], en_r[0]
+                else:
+                    base, ttr, margin, pred = (cut_r[:, c].take(ri) for c in range(4))
+                    closing, cut_enabled = cl_r.take(ri), en_r.take(ri)
                 O = F.own_m.take(veh, axis=0)
                 s_own = O[:, 6]
                 bsp = B[:, 6]
@@ -1369,13 +1381,13 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                 de = B[:, 1] - O[:, 1]
                 d2 = dn * dn + de * de
 
-                def reach2(rel, m=slice(None)):  # fast._Cutoff.reach_m squared, elementwise; rises with rel
-                    b_sp, cl = bsp[m], closing[m]
+                def reach2(rel, m=None):  # fast._Cutoff.reach_m squared, elementwise; rises with rel
+                    b_sp, s_o, cl, bs = (x if m is None else _at(x, m) for x in (bsp, s_own, closing, base))
                     rr = np.where(cl & (rel > b_sp), rel, b_sp)
-                    rr = np.where(cl & (s_own[m] > rr), s_own[m], rr)
-                    reach = ttr[m] * rr
-                    reach = np.where(reach < base[m], base[m], reach)
-                    reach = reach + (margin[m] + pred[m] * b_sp)
+                    rr = np.where(cl & (s_o > rr), s_o, rr)
+                    reach = (ttr if m is None else _at(ttr, m)) * rr
+                    reach = np.where(reach < bs, bs, reach)
+                    reach = reach + ((margin if m is None else _at(margin, m)) + (pred if m is None else _at(pred, m)) * b_sp)
                     return reach * reach
 
                 # |v_j - v_own| is math.hypot's: sqrt(x*x + y*y) is within a few ulps of it, which
@@ -1391,9 +1403,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                 any_mem = F.mem_any.take(veh)
                 keep = ~(cut_enabled & is_far & ~(any_mem & mem_keep))
             n_cut = 0 if keep is None else len(keep) - int(np.count_nonzero(keep))
+            held_n = np.bincount(ri, minlength=len(rows))  # per ticking row (rows are distinct)
             if n_cut:
-                cnt_v["neighbors_cut"] += np.bincount(veh[~keep], minlength=V)
-                pairs_o, pflat, snd, veh, rx = (x.compress(keep) for x in (owner, flat, snd, veh, rx))
+                pairs_o, pflat, snd, ri, rx = (x.compress(keep) for x in (owner, flat, snd, ri, rx))
                 B = B.compress(keep, axis=0)
             else:
                 pairs_o, pflat = owner, flat
@@ -1401,7 +1413,10 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                        F.noncoop.take(snd), F.has_side.ravel().take(pflat),
                        F.side.ravel().take(pflat), F.side_since.ravel().take(pflat),
                        F.gated_at.ravel().take(pflat), B[:, 6])
-            cnt_v["neighbors_passed"] += np.bincount(veh, minlength=V)
+            passed_n = np.bincount(ri, minlength=len(rows))
+            cnt_v["neighbors_passed"][rows] += passed_n
+            if n_cut:
+                cnt_v["neighbors_cut"][rows] += held_n - passed_n
         else:
             nb = Pairs(*([np.zeros(0, dtype=np.int64)] * 2 + [np.zeros(0)] * 6 + [np.zeros(0, dtype=np.int64)]
                          + [np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int8), np.zeros(0), np.zeros(0)]))
