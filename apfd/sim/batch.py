@@ -614,7 +614,9 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         ok_ = o[k]
         c0, c1 = course_n[ok_], course_e[ok_]
         cnorm = course_norm[ok_]
-        cos_b = (c0 * -dir_n[k] + c1 * -dir_e[k]) / cnorm
+        d0_, d1_ = dir_n[k], dir_e[k]
+        s_k, has_k, since_k, now_k, coop_k = side[k], has_side[k], since[k], now[k], kind[k] == 0
+        cos_b = (c0 * -d0_ + c1 * -d1_) / cnorm
         ahead = (cnorm > COINCIDENT_M) & (cos_b > _at(P["cos_front"], ok_))
         vr0 = ovn[ok_] - nvn[k]
         vr1 = ove[ok_] - nve[k]
@@ -624,24 +626,23 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         cpa0 = rn + vr0 * t_cpa
         cpa1 = re + vr1 * t_cpa
         cross = c0 * cpa1 - c1 * cpa0
-        tie = (kind[k] == 0) | _hypot_below(cpa0, cpa1, _at(A["tie_break_miss_m"], ok_))
+        tie = coop_k | _hypot_below(cpa0, cpa1, _at(A["tie_break_miss_m"], ok_))
         want = np.where(tie | (cross > 0), 1, -1)
         turn_m_s = _at(A["tie_break_coop_turn_m_s"], ok_)
-        coop = (kind[k] == 0) & (turn_m_s > 0.0)
+        coop = coop_k & (turn_m_s > 0.0)
         if coop.any():  # apf._tie_break: an apfd vehicle is passed on the side its bearing turns to
             spin = rn * vr1 - re * vr0
-            kept = np.where(has_side[k] & (side[k] != 0), side[k], 1)
+            kept = np.where(has_k & (s_k != 0), s_k, 1)
             want_c = np.where(np.abs(spin) >= turn_m_s * d_true[k], np.where(spin < 0.0, 1, -1), kept)
             want = np.where(coop, want_c, want)
         want = np.where(ahead, want, 0).astype(side.dtype)
-        held = has_side[k] & ((side[k] == want) | (now[k] - since[k] < _at(A["tie_break_hold_s"], ok_)))
-        side[k] = np.where(held, side[k], want)
-        since[k] = np.where(held, since[k], now[k])
+        held = has_k & ((s_k == want) | (now_k - since_k < _at(A["tie_break_hold_s"], ok_)))
+        s = np.where(held, s_k, want)
+        side[k] = s
+        since[k] = np.where(held, since_k, now_k)
         has_side[k] = True
-        s = side[k]
         c = np.where(s > 0, _at(P["right_cos"], ok_), _at(P["left_cos"], ok_))
         sn = np.where(s > 0, _at(P["right_sin"], ok_), _at(P["left_sin"], ok_))
-        d0_, d1_ = dir_n[k], dir_e[k]
         turn = s != 0
         dir_n[k] = np.where(turn, d0_ * c - d1_ * sn, d0_)
         dir_e[k] = np.where(turn, d0_ * sn + d1_ * c, d1_)
@@ -690,7 +691,8 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
                 at = np.full(nv, len(kc))  # per vehicle: where its acting guard was (none: all judged)
                 at[fi] = f
                 judged |= pos <= at[i]
-        radius = np.broadcast_to(Q["ds"] + margin, o.shape)  # per pair (both may be uniform scalars)
+        radius = Q["ds"] + margin  # per pair (both may be uniform scalars)
+        radius = radius if isinstance(radius, np.ndarray) else np.full(len(o), radius)
         # the guards apf.compute keeps: a non-avoider's guard goes before braking room
         kg = np.flatnonzero((ev | (cg & (closing_max <= 0.0))) & mixed[o])
         og = o[kg]
