@@ -1385,8 +1385,14 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
 
                 def reach2(rel, m=None):  # fast._Cutoff.reach_m squared, elementwise; rises with rel
                     b_sp, s_o, cl, bs = (x if m is None else _at(x, m) for x in (bsp, s_own, closing, base))
-                    rr = np.where(cl & (rel > b_sp), rel, b_sp)
-                    rr = np.where(cl & (s_o > rr), s_o, rr)
+                    if isinstance(cl, np.ndarray):
+                        rr = np.where(cl & (rel > b_sp), rel, b_sp)
+                        rr = np.where(cl & (s_o > rr), s_o, rr)
+                    elif cl:
+                        rr = np.where(rel > b_sp, rel, b_sp)
+                        rr = np.where(s_o > rr, s_o, rr)
+                    else:
+                        rr = b_sp
                     reach = (ttr if m is None else _at(ttr, m)) * rr
                     reach = np.where(reach < bs, bs, reach)
                     reach = reach + ((margin if m is None else _at(margin, m)) + (pred if m is None else _at(pred, m)) * b_sp)
@@ -1401,9 +1407,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                 maybe = (np.abs(d2 - r2) <= 1e-8 * r2).nonzero()[0]
                 if len(maybe):
                     is_far[maybe] = d2[maybe] >= reach2(hypot(rvn[maybe], rve[maybe]), maybe)
-                mem_keep = F.has_side.ravel().take(flat) | (F.gated_at.ravel().take(flat) > -np.inf)
-                any_mem = F.mem_any.take(veh)
-                keep = ~(cut_enabled & is_far & ~(any_mem & mem_keep))
+                keep = ~(cut_enabled & is_far)
+                if F.mem_any.take(rows).any():  # a pair the receiver's memory holds is kept
+                    keep |= F.has_side.ravel().take(flat) | (F.gated_at.ravel().take(flat) > -np.inf)
             n_cut = 0 if keep is None else len(keep) - int(np.count_nonzero(keep))
             held_n = np.bincount(ri, minlength=len(rows))  # per ticking row (rows are distinct)
             if n_cut:
