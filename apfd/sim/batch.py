@@ -411,7 +411,9 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     j = np.minimum(idx, last_col)
     tgt_n, tgt_e = plan.north_m[rows, j], plan.east_m[rows, j]
     dn, de = tgt_n - on, tgt_e - oe
-    a = (has_t & _hypot_within(dn, de, plan.arrival_radius_m)).nonzero()[0]
+    radius_m = plan.arrival_radius_m
+    a = (has_t & ~(dn * dn + de * de > radius_m * radius_m * (1.0 + 1e-9))).nonzero()[0]  # within, maybe
+    a = a[_hypot_within(dn[a], de[a], radius_m[a])]
     while len(a):  # the vehicles still advancing: within arrival_radius_m of their waypoint
         idx[a] += 1
         a = a[idx[a] < plan.count[a]]
@@ -455,6 +457,9 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         op = o[pk]
         off_n = nb.north_m[pk] - tgt_n[op]
         off_e = nb.east_m[pk] - tgt_e[op]
+        yr = _at(yield_r, op)
+        m = (off_n * off_n + off_e * off_e <= yr * yr * (1.0 + 1e-9)).nonzero()[0]  # dg < yield_r maybe
+        pk, op, off_n, off_e = pk[m], op[m], off_n[m], off_e[m]
         dg = hypot(off_n, off_e)
         leaving = np.where(dg > COINCIDENT_M, (off_n * nb.vn[pk] + off_e * nb.ve[pk]) / dg, 0.0)
         prio = (nb.kind[pk] != 0) | (nb.sender_id[pk] < own_id[op])
@@ -516,8 +521,10 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     reach = np.abs(ttr) * np.maximum(r, np.abs(dot / dq))
     reach = np.maximum(reach, min_r)
     open_ = ~((dq - margin) - reach > 1e-9 * (dq + reach + (np.abs(margin) + 1.0)))
-    open_ |= (hold_s_all > 0.0) & (now_all - nb.gated_at < hold_s_all)
-    open_ |= (caution_r > 0.0) & (nb.age_s > Q["stale_after_s"])
+    if isinstance(hold_s_all, np.ndarray) or hold_s_all > 0.0:
+        open_ |= (hold_s_all > 0.0) & (now_all - nb.gated_at < hold_s_all)
+    if isinstance(caution_r, np.ndarray) or caution_r > 0.0:
+        open_ |= (caution_r > 0.0) & (nb.age_s > Q["stale_after_s"])
     open_ &= ~vertical
     po = open_.nonzero()[0]
     has_side, side, since, gated0 = nb.has_side, nb.side, nb.side_since, nb.gated_at
