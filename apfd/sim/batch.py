@@ -1129,6 +1129,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     cnt_v = {k: np.zeros(V, dtype=np.int64) for k in ("beacons_sent", "deliveries", "ticks", "neighbors_passed",
                                                        "neighbors_cut")}  # per vehicle, summed per run at the end
     handed = np.zeros(G, dtype=bool)  # runs the fast engine finishes (see run_many's hand_off)
+    ctl_ok = np.zeros(V, dtype=bool)  # may tick (see the loop)
     rules = rules or [None] * G
     waiting: dict[int, list[tuple[int, Callable]]] = defaultdict(list)  # run -> the runs whose limit it gives
     for g, r in enumerate(rules):
@@ -1190,9 +1191,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
 
     def send(senders: np.ndarray, k: int) -> None:
         nonlocal ctr
-        F.seq[senders] += 1
-        slot = F.seq[senders] % F.ring
-        F.bcn[senders * F.ring + slot] = F.own_m.take(senders, axis=0)
+        seq_s = F.seq.take(senders) + 1
+        F.seq[senders] = seq_s
+        F.bcn[senders * F.ring + seq_s % F.ring] = F.own_m.take(senders, axis=0)
         g = F.group.take(senders)
         cnt_v["beacons_sent"][senders] += 1
         # every (sender, receiver slot) of the same group, in the scalar engine's order: one row
@@ -1212,7 +1213,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         j = f - i_s * size
         r = gg * size + j
         pair = s * size + j
-        seq = F.seq.take(s)
+        seq = seq_s.take(i_s)
         delay = F.delay_steps.take(gg)
         if not F.faulty.take(gg).any() and delay.min() == delay.max():  # nothing drawn, one due step
             order = ctr + np.arange(len(s))
@@ -1476,6 +1477,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         F.sp_age_s[done] = np.inf
         F.target_down_m[done] = F.down_m[done]
         F.landing[done] = True
+        ctl_ok[done] = False
 
     def physics(moving: np.ndarray) -> np.ndarray:
         """model.step for the vehicles where ``moving`` (a mask; airborne, GUIDED or LAND);
@@ -1512,7 +1514,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         # the setpoint clipped to WPNAV_SPEED (computed when it was set: the same every step)
         tn = np.where(fly, get(F.spc_n), 0.0)
         te = np.where(fly, get(F.spc_e), 0.0)
-        target_down = np.where(fly | dropped | land, down, get(F.target_down_m))
+        target_down = np.where(gv | land, down, get(F.target_down_m))  # gv: fly | dropped
         vd_t = np.where(land, np.where(-down > vp.LAND_ALT_LOW_M, land_high, vp.LAND_SPEED_M_S), get(F.sp_vd_m_s))
         speed_dn = np.where(land, np.maximum(vp.WPNAV_SPEED_DN_M_S, vd_t), vp.WPNAV_SPEED_DN_M_S)
         accel_h = vp.WPNAV_ACCEL_M_S2
@@ -1543,7 +1545,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         for dst, src in ((F.north_m, north), (F.east_m, east), (F.down_m, down), (F.vn_m_s, vn), (F.ve_m_s, ve),
                          (F.vd_m_s, vd), (F.sp_age_s, sp_age), (F.target_down_m, target_down)):
             put(dst, src)
-        put(F.guided_velocity, get(F.guided_velocity) & ~(dropped & sel) & ~touch)
+        put(F.guided_velocity, get(F.guided_velocity) & ~dropped & ~touch)  # put: only where moving
         if touch.any():
             put(F.landed, get(F.landed) | touch)
             put(F.armed, get(F.armed) & ~(touch & land))
@@ -1560,9 +1562,12 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     tel_m = [F.tel_phase == p for p in range(fast.TEL_STEPS)]
     ctl_m = [F.ctl_phase == p for p in range(fast.CTL_STEPS)]
     bcn_m = [F.bcn_phase == p for p in range(fast.BCN_STEPS)]
+    live = F.alive & running[F.group]  # kept up to date: touchdowns and runs that end
+    # Who may tick: not hovering, not landing, its mission started (recomputed when a start
+    # time passes; control() clears the vehicles that go to LAND).
+    starts = sorted(set(F.start_s[np.isfinite(F.start_s)].tolist()))
     while True:
         t = k / fast.PHYSICS_HZ
-        live = F.alive & running[F.group]
         if k >= 0 and k % fast.TRACK_STEPS == 0:
             record(t, np.flatnonzero(live))
         stop = running & ((remaining == 0) | (t >= F.limit_s))
@@ -1587,7 +1592,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         if stop.any():
             end_t[stop] = t
             running &= ~stop
-            live &= running[F.group]
+            live &= np.repeat(running, size)  # F.group: each run's vehicles one after another
             if not running.any():
                 break
         telemetry(np.flatnonzero(live & tel_m[k % fast.TEL_STEPS]))
@@ -1598,7 +1603,11 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             send(senders, k)
         deliver(k, t, live)
         if k >= 0:
-            tick = np.flatnonzero(live & ctl_m[k % fast.CTL_STEPS] & ~F.hover & ~F.landing & (t >= F.start_s))
+            if starts and t >= starts[0]:
+                ctl_ok[:] = ~F.hover & ~F.landing & (t >= F.start_s)
+                while starts and t >= starts[0]:
+                    starts.pop(0)
+            tick = np.flatnonzero(live & ctl_m[k % fast.CTL_STEPS] & ctl_ok)
             if len(tick):
                 control(tick, t)
         t_next = (k + 1) / fast.PHYSICS_HZ
@@ -1607,6 +1616,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             down = physics(moving)
             if len(down):
                 F.alive[down] = False
+                live[down] = False
                 F.t_landed[down] = t_next
                 record(t_next, down)
                 np.subtract.at(remaining, F.group[down], 1)
