@@ -61,10 +61,15 @@ def _same_run(a, b) -> bool:
 
 def _compare(label: str, scens: list, seeds: list, n_fast: int,
              progress: Callable[[str], None]) -> dict[str, Any]:
-    """All of ``scens`` by one ``run_many``; every k-th of them (the same mix) one by one on the fast engine."""
+    """All of ``scens`` by one ``run_many``; every k-th of them (the same mix) one by one on the
+    fast engine, every other one of those before the batch and the rest after it, so that the
+    reference spans the batch's time on a machine whose load varies."""
     pick = list(range(0, len(scens), max(1, len(scens) // n_fast)))[:n_fast]
-    ref, cpu_f, _ = _timed(lambda: [fast.run(scens[i], seeds[i]) for i in pick])
+    before, after = pick[0::2], pick[1::2]
+    ref_a, cpu_a, _ = _timed(lambda: [fast.run(scens[i], seeds[i]) for i in before])
     got, cpu_b, wall_b = _timed(lambda: batch.run_many(scens, seeds))
+    ref_b, cpu_c, _ = _timed(lambda: [fast.run(scens[i], seeds[i]) for i in after])
+    ref, pick, cpu_f = ref_a + ref_b, before + after, cpu_a + cpu_c
     same = all(_same_run(r, got[i]) for r, i in zip(ref, pick))
     sim_fast = sum(r.sim_time_s for r in ref)
     sim_batch = sum(r.sim_time_s for r in got)
@@ -83,7 +88,7 @@ def _compare(label: str, scens: list, seeds: list, n_fast: int,
     return out
 
 
-def encounters(n: int | None = None, n_fast: int = 60, seed: int = 99,
+def encounters(n: int | None = None, n_fast: int = 120, seed: int = 99,
                progress: Callable[[str], None] = lambda s: None) -> list[dict[str, Any]]:
     """The model's two-vehicle encounters (the issue's target), then all of them (its mix of sizes).
 
@@ -170,9 +175,10 @@ NOTES = {
            "as many as one `apfd-mc --engine batch` task flies at once (1000 encounters x 3 presets),",
            "all of them at once by `batch.run_many` (one group of arrays per encounter, groups of",
            "widths 2, 4, 8; the few runs left far beyond the median handed to the fast engine), and",
-           "every k-th of the same ones (the same mix) one by one on the fast engine, both by CPU time",
-           "of this process. The speed-up is per simulated second (a sample with a long run more or less",
-           "compares fairly). 'Same tracks': every sample of every run both engines flew is identical."],
+           "every k-th of the same ones (the same mix) one by one on the fast engine, half of them before",
+           "the batch and half after it (the shared machine's load drifts), both by CPU time of this",
+           "process. The speed-up is per simulated second (a sample with a long run more or less compares",
+           "fairly). 'Same tracks': every sample of every run both engines flew is identical."],
 }
 
 
@@ -196,18 +202,18 @@ def bounds(p: dict[str, Any]) -> list[str]:
                    f"by about 15 % between runs on this VM (CPU time too).")
     e = next((x for x in _encounter_rows(p) if x["subset"] == "two vehicles"), None)
     if e and e["speedup"] < 10:
-        # The profile's figures are a section timer's (not this run's): see the commit that wrote them.
-        out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. A profile of {e['batch_encounters']} runs at "
-                   f"once (section timer at 3a1eac0, load 1.2) puts the batch at about 0.62 ms a physics step "
-                   f"fixed (some 300 numpy calls of a few us each in a control tick) plus 0.5 us per live vehicle, "
-                   f"against about 6 us per vehicle and step on the fast engine: the per-vehicle part alone "
-                   f"would allow about 12x, the fixed part takes the rest. About 10 % of all CPU is the exact "
-                   f"math.hypot, which no cut can skip: cruising commands sit at v_max, so the v_max limit and "
-                   f"the model's speed clip need the exact norm of almost every vehicle, as eq. 1 needs the "
-                   f"exact distances. Outside the loop about 15 %: setup, collecting the tracks, and the runs "
-                   f"handed to the fast engine (deadlocks flying to their limit). What is left: fewer numpy "
-                   f"calls per tick (fusing the per-pair tie-break, evade and guard blocks, which run on "
-                   f"small subsets at a fixed cost), or an exact hypot with math.hypot's bits at less cost.")
+        # The profile's figures are a section timer's at the commit named (not this run's).
+        out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. A section timer on {e['batch_encounters']} runs "
+                   f"at once (at 83cc487, load 2) puts the batch at 13.3 s CPU: the loop 11.3 s, about 0.61 ms a "
+                   f"physics step fixed plus 0.37 us per live vehicle, 6.0 s of it in the control ticks (about "
+                   f"0.3 ms a tick fixed, whatever its size); outside the loop setup 0.5 s, "
+                   f"collecting the tracks 0.5 s and 1.0 s (7 %) for the 5 runs handed to the fast engine "
+                   f"(3 deadlocks flying to their limit of about 400 s), flown again from the start. In the loop's "
+                   f"tail 2 819 of the 7 550 steps carry fewer than 300 live vehicles and cost 1.55 s "
+                   f"(0.55 ms a step, where the fast engine takes about 7 us per vehicle and step). What is "
+                   f"left: a hand-off in mid-run (the fast engine going on from the batch's state, not from "
+                   f"the start) would save most of the tail and the handed runs' first 150 s (about 10 %), "
+                   f"and fewer numpy calls per control tick.")
     for r in p["swarm"]:
         want = 10.0 if r["vehicles"] == 256 else 1.0 if r["vehicles"] == 1000 else None
         if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:
