@@ -204,16 +204,15 @@ def bounds(p: dict[str, Any]) -> list[str]:
     if e and e["speedup"] < 10:
         # The profile's figures are a section timer's at the commit named (not this run's).
         out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. A section timer on {e['batch_encounters']} runs "
-                   f"at once (at 83cc487, load 2) puts the batch at 13.3 s CPU: the loop 11.3 s, about 0.61 ms a "
-                   f"physics step fixed plus 0.37 us per live vehicle, 6.0 s of it in the control ticks (about "
-                   f"0.3 ms a tick fixed, whatever its size); outside the loop setup 0.5 s, "
-                   f"collecting the tracks 0.5 s and 1.0 s (7 %) for the 5 runs handed to the fast engine "
-                   f"(3 deadlocks flying to their limit of about 400 s), flown again from the start. In the loop's "
-                   f"tail 2 819 of the 7 550 steps carry fewer than 300 live vehicles and cost 1.55 s "
-                   f"(0.55 ms a step, where the fast engine takes about 7 us per vehicle and step). What is "
-                   f"left: a hand-off in mid-run (the fast engine going on from the batch's state, not from "
-                   f"the start) would save most of the tail and the handed runs' first 150 s (about 10 %), "
-                   f"and fewer numpy calls per control tick.")
+                   f"at once (at a3241d5, load 2.1) puts the batch at about 13 s CPU: the loop 10.8 s, about 0.54 ms "
+                   f"a physics step fixed plus 0.37 us per live vehicle, 5.6 s of it in the control ticks (about "
+                   f"0.27 ms a tick fixed, whatever its size); outside the loop setup 0.5 s, collecting the tracks "
+                   f"0.6 s and 1.1 s (8 %) for the 5 runs handed to the fast engine (3 deadlocks flying to their "
+                   f"limit of about 400 s), flown again from the start. In the loop's tail 2 819 of the 7 550 "
+                   f"steps carry fewer than 300 live vehicles and cost 1.4 s (0.49 ms a step, where the fast "
+                   f"engine takes about 7 us per vehicle and step). What is left: a hand-off in mid-run (the "
+                   f"fast engine going on from the batch's state, not from the start) would save most of the "
+                   f"tail and the handed runs' first 150 s (about 10 %), and fewer numpy calls per control tick.")
     for r in p["swarm"]:
         want = 10.0 if r["vehicles"] == 256 else 1.0 if r["vehicles"] == 1000 else None
         if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:
