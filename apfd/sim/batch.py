@@ -1151,7 +1151,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     # (time, vehicle indices, their fields of TRACK_FIELDS from north_m on), in time order: the
     # 10 Hz samples and the touchdown samples as they happen
     samples: list[tuple[float, np.ndarray, list[np.ndarray | None]]] = []
-    pending: dict[int, list[tuple]] = defaultdict(list)
+    pending: dict[int, list[tuple[np.ndarray, bool]]] = defaultdict(list)  # due step -> (send's E, twice)
     ctr = 0  # creation order of deliveries (the scalar engine's offer order within a step)
     # model constants, through math as model.step computes them
     gain = (1.0 - math.exp(-DT / vp.vel_tc_s)) / DT
@@ -1218,7 +1218,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         if not F.faulty.take(gg).any() and delay.min() == delay.max():  # nothing drawn, one due step
             order = ctr + np.arange(len(s))
             ctr += len(s)
-            pending[k + int(delay[0])].append((r, F.col_of.take(s), seq, order, False))
+            pending[k + int(delay[0])].append((np.stack((r, F.col_of.take(s), seq, order)), False))
             return
         lost = drawn_lost.take(pair)
         if lost.any():
@@ -1240,37 +1240,33 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             np.add.at(cnt["reordered"], gg[hit], 1)
             twice = True
         due = k + delay + extra
-        order = ctr + np.arange(len(s))
+        if not len(due):
+            return
+        # per delivery: receiver, sender column, sequence number, creation order (one array)
+        E = np.stack((r, F.col_of.take(s), seq, ctr + np.arange(len(s))))
         ctr += len(s)
         # deliver() may skip its sort where no (receiver, sender) can be offered twice in a step:
         # one send per sender and step, so only duplicates and reordering make that possible
-        if len(due) and due.min() == due.max():  # no delay or reordering in this batch: one due step
-            pending[int(due[0])].append((r, F.col_of.take(s), seq, order, twice))
-            return
-        if not len(due):
+        if due.min() == due.max():  # no delay or reordering in this batch: one due step
+            pending[int(due[0])].append((E, twice))
             return
         by = np.argsort(due, kind="stable")  # per due step, in send order (as due == d selects)
         ds = due.take(by)
         at = np.flatnonzero(np.r_[True, ds[1:] != ds[:-1]])
-        r, col, seq, order = r.take(by), F.col_of.take(s.take(by)), seq.take(by), order.take(by)
+        E = E.take(by, axis=1)
         for a, b, d in zip(at.tolist(), at[1:].tolist() + [len(ds)], ds.take(at).tolist()):
-            pending[d].append((r[a:b], col[a:b], seq[a:b], order[a:b], twice))
+            pending[d].append((E[:, a:b], twice))
 
     def deliver(k: int, t: float, live: np.ndarray) -> None:
         items = pending.pop(k, None)
         if not items:
             return
-        if len(items) == 1:
-            r, col, seq, order, twice = items[0]
-        else:
-            r = np.concatenate([x[0] for x in items])
-            col = np.concatenate([x[1] for x in items])
-            seq = np.concatenate([x[2] for x in items])
-            order = np.concatenate([x[3] for x in items])
-            twice = any(x[4] for x in items)
-        ok = live.take(r)
+        E = items[0][0] if len(items) == 1 else np.concatenate([x[0] for x in items], axis=1)
+        twice = any(x[1] for x in items)
+        ok = live.take(E[0])
         if not ok.all():
-            r, col, seq, order = (x.compress(ok) for x in (r, col, seq, order))
+            E = E.compress(ok, axis=1)
+        r, col, seq, order = E
         if not len(r):
             return
         cnt_v["deliveries"] += np.bincount(r, minlength=V)
