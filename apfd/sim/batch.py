@@ -1221,10 +1221,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             pending[k + int(delay[0])].append((np.stack((r, F.col_of.take(s), seq, order)), False))
             return
         lost = drawn_lost.take(pair)
-        if lost.any():
+        if lost.any():  # the deliveries' fields as one array: one compress (and take below), not six
             np.add.at(cnt["lost"], gg[lost], 1)
-            keep = ~lost
-            s, r, gg, seq, pair, delay = (x.compress(keep) for x in (s, r, gg, seq, pair, delay))
+            s, r, gg, seq, pair, delay = np.stack((s, r, gg, seq, pair, delay)).compress(~lost, axis=1)
         c = np.zeros(len(s), dtype=np.int64)  # copy c of each delivery; order: sender, receiver, copy
         dupe = drawn_dup.take(pair)
         twice = bool(dupe.any())
@@ -1233,7 +1232,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
             np.add.at(cnt["duplicated"], gg[dupe], 1)
             rep = np.repeat(np.arange(len(s)), copies)
             c = np.arange(len(rep)) - np.repeat(np.cumsum(copies) - copies, copies)
-            s, r, gg, seq, pair, delay = (x.take(rep) for x in (s, r, gg, seq, pair, delay))
+            s, r, gg, seq, pair, delay = np.stack((s, r, gg, seq, pair, delay)).take(rep, axis=1)
         extra = drawn_extra.ravel().take(c * (V * size) + pair)
         hit = extra > 0
         if hit.any():
