@@ -122,7 +122,8 @@ def hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """
     n = x.size
     if n < _NUMPY_HYPOT_FROM:
-        return np.fromiter(map(math.hypot, x.tolist(), y.tolist()), float, n).reshape(x.shape)
+        out = np.fromiter(map(math.hypot, x.tolist(), y.tolist()), float, n)
+        return out if x.ndim == 1 else out.reshape(x.shape)
     with np.errstate(all="ignore"):
         return _vector_norm(np.abs(x), np.abs(y))
 
@@ -1414,8 +1415,8 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                 if F.mem_any.take(rows).any():  # a pair the receiver's memory holds is kept
                     keep |= F.has_side.ravel().take(flat) | (F.gated_at.ravel().take(flat) > -np.inf)
             n_cut = 0 if keep is None else len(keep) - int(np.count_nonzero(keep))
-            held_n = np.bincount(ri, minlength=len(rows))  # per ticking row (rows are distinct)
             if n_cut:
+                held_n = np.bincount(ri, minlength=len(rows))  # per ticking row (rows are distinct)
                 pairs_o, pflat, snd, ri, rx = (x.compress(keep) for x in (owner, flat, snd, ri, rx))
                 B = B.compress(keep, axis=0)
             else:
