@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from apfd.core.geo import WGS84_A_M, WGS84_F, GeoOrigin, ecef_to_geodetic, geodetic_to_ecef
@@ -75,6 +75,7 @@ origins = st.builds(
 
 
 @given(origins, st.floats(-5000, 5000, **finite), st.floats(-5000, 5000, **finite), st.floats(-1000, 1000, **finite))
+@example(GeoOrigin(0.0, -180.0, 0.0), 0.0, 0.0, 0.0)  # atan2's -180 on the antimeridian (found by hypothesis)
 def test_ned_round_trip_under_a_millimetre(origin: GeoOrigin, n: float, e: float, d: float) -> None:
     lat, lon, alt = origin.to_geodetic(n, e, d)
     assert -180 < lon <= 180

@@ -73,7 +73,7 @@ def geodetic_to_ecef(lat_deg: float, lon_deg: float, h_m: float) -> tuple[float,
 
 
 def ecef_to_geodetic(x_m: float, y_m: float, z_m: float) -> tuple[float, float, float]:
-    """ECEF metres to WGS84 latitude, longitude (degrees) and ellipsoid height (m).
+    """ECEF metres to WGS84 latitude, longitude (degrees, in (-180, 180]) and ellipsoid height (m).
 
     Bowring's method, iterated twice: from the reduced latitude ``beta`` the geodetic
     latitude follows in closed form; each pass improves it by orders of magnitude.
@@ -91,7 +91,10 @@ def ecef_to_geodetic(x_m: float, y_m: float, z_m: float) -> tuple[float, float, 
         beta = _atan2(_ONE_MINUS_F * _sin(lat), _cos(lat))
     sin_lat = _sin(lat)
     h = p * _cos(lat) + z_m * sin_lat - WGS84_A_M * _sqrt(1.0 - _E2 * sin_lat * sin_lat)
-    return (_degrees(lat), _degrees(lon), h)
+    lon_deg = _degrees(lon)
+    # atan2 gives -180 on the antimeridian's western side (y = -0.0 or a rounding below it):
+    # the same meridian as 180, which the range (-180, 180] names.
+    return (_degrees(lat), 180.0 if lon_deg == -180.0 else lon_deg, h)
 
 
 @dataclass(frozen=True, slots=True)
