@@ -522,16 +522,19 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     reach = np.abs(ttr) * np.maximum(r, np.abs(dot / dq))
     reach = np.maximum(reach, min_r)
     open_ = ~((dq - margin) - reach > 1e-9 * (dq + reach + (np.abs(margin) + 1.0)))
-    if isinstance(hold_s_all, np.ndarray) or hold_s_all > 0.0:
-        open_ |= (hold_s_all > 0.0) & (now_all - nb.gated_at < hold_s_all)
+    if isinstance(hold_s_all, np.ndarray) or hold_s_all > 0.0:  # a uniform row: the flag is that scalar
+        held = now_all - nb.gated_at < hold_s_all
+        open_ |= held & (hold_s_all > 0.0) if isinstance(hold_s_all, np.ndarray) else held
     if isinstance(caution_r, np.ndarray) or caution_r > 0.0:
-        open_ |= (caution_r > 0.0) & (nb.age_s > Q["stale_after_s"])
-    open_ &= ~vertical
+        stale = nb.age_s > Q["stale_after_s"]
+        open_ |= stale & (caution_r > 0.0) if isinstance(caution_r, np.ndarray) else stale
+    if isinstance(vert_m, np.ndarray) or vert_m > 0.0:
+        open_ &= ~vertical
     po = open_.nonzero()[0]
     has_side, side, since, gated0 = nb.has_side, nb.side, nb.side_since, nb.gated_at
     if len(po) < n_pairs:
-        o, now, nvn, nve, rel_n, rel_e, r, dot, kind, adsb = (
-            x.take(po) for x in (o, now_all, nvn, nve, rel_n, rel_e, r, dot, kind, adsb))
+        o, now, nvn, nve, rel_n, rel_e, r, dot, kind = (
+            x.take(po) for x in (o, now_all, nvn, nve, rel_n, rel_e, r, dot, kind))
         has_side, side, since, gated0 = (x.take(po) for x in (has_side, side, since, gated0))
         margin, ttr = _at(margin, po), _at(ttr, po)
         Q = Q.take(po)
