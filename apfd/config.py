@@ -10,7 +10,7 @@ applier (:func:`apply_set`) serve the daemon's config (here) and the simulators'
 Unknown keys are errors (a typo must never be ignored). Every error names the file, the key
 path, a short prefix of the value and what was expected, in the manner of Klipper's errors:
 
-    configs/demo/uav0.yaml: apf.v_max = -3: expected a number > 0 and <= 30 (m/s)
+    configs/demo/uav0.yaml: apf.v_max = -3: expected a number 0.1..30 (m/s)
 
 The YAML reader (:func:`read_yaml`) accepts UTF-8 text of at most :data:`MAX_FILE_BYTES`,
 refuses duplicate keys, aliases (a 1 kB "billion laughs" file expands to gigabytes) and
@@ -132,7 +132,9 @@ def expectation(meta: typing.Mapping[str, Any], tp: Any) -> str:
 # The controller's parameters: a range for every ApfParams field (bools: None)
 
 APF_PARAMS: dict[str, Range | None] = {
-    "v_max": positive(30.0, "m/s"),  # eq. 1, 3: ArduCopter's fastest WPNAV_SPEED is 20 m/s
+    # eq. 1, 3: ArduCopter's WPNAV_SPEED spans 0.1..20 m/s. Below 0.1 nothing flies, and a
+    # subnormal v_max lets the squared norms that bound the command underflow to 0.
+    "v_max": Range(0.1, 30.0, "m/s"),
     "d0": positive(1000.0, "m"),  # eq. 1 full-speed distance
     "ds": positive(1000.0, "m"),  # eq. 1 slow-down distance; below d0, see check_params
     "alpha": positive(10.0, "1/m"),  # eq. 3 repulsion scaling; at most 1/ds, see check_params

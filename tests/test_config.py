@@ -203,7 +203,9 @@ HOSTILE_VALUES = {
     "not_an_ip": ("beacon: {address: not-an-ip}", "beacon.address = 'not-an-ip'"),
     "interface_garbage": ("beacon: {interface: garbage}", "beacon.interface = 'garbage': expected an IPv4 address"),
     "connection_port": ("vehicle: {connection: 'udpin://0.0.0.0:99999'}", "vehicle.connection = 'udpin://0.0.0.0:99999'"),
-    "v_max_5000": ("apf: {v_max: 5000}", "apf.v_max = 5000: expected a number > 0 and <= 30 (m/s)"),
+    "v_max_5000": ("apf: {v_max: 5000}", "apf.v_max = 5000: expected a number 0.1..30 (m/s)"),
+    # hypothesis found it: squared norms of a subnormal v_max underflow, the command exceeded it
+    "v_max_subnormal": ("apf: {overrides: {v_max: 5.0e-324}}", "apf.overrides.v_max = 5e-324: expected a number 0.1..30 (m/s)"),
     "altitude_1e6": ("mission: {altitude_m: 1e6}", "mission.altitude_m = 1000000.0: expected a number > 0 and <= 500"),
     "waypoint_1e308": ("mission: {waypoints: [{north: 1e308, east: 0}]}", "mission.waypoints[0].north = 1e+308"),
     # ranges for every controller parameter, and the rules between them

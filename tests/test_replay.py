@@ -320,7 +320,7 @@ def test_several_vehicles_and_restarts_are_separate_runs(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("setting, message", [
-    ("apf.v_max=-3", "apf.v_max = -3: expected a number > 0"),
+    ("apf.v_max=-3", "apf.v_max = -3: expected a number 0.1..30"),
     ("apf.preset=fancy", "apf.preset = 'fancy': expected one of"),
     ("apf.overrides.nope=1", "apf.overrides.nope: unknown controller parameter"),
     ("apf.overrides.tie_break=3", "apf.overrides.tie_break = 3: expected true or false"),
