@@ -225,6 +225,22 @@ def _terminate(signum: int, frame: object) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+def _close_ignoring_signals(executor: _Dask) -> None:
+    """Stop the workers with Ctrl-C and SIGTERM ignored: the stop is bounded (the close
+    timeouts), and a signal in the middle of it would end this process with a traceback and
+    perhaps leave workers behind (measured: a Ctrl-C just after the last rows). What finished
+    is on disk already."""
+    held = threading.current_thread() is threading.main_thread()
+    previous = [(sig, signal.signal(sig, signal.SIG_IGN)) for sig in (signal.SIGINT, signal.SIGTERM)] if held else []
+    try:
+        executor.close()
+    except Exception:  # noqa: BLE001 - shutting down: the rows are on disk already
+        pass
+    finally:
+        for sig, handler in previous:
+            signal.signal(sig, handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if threading.current_thread() is threading.main_thread():
@@ -300,10 +316,7 @@ def _main(args: argparse.Namespace) -> int:
     finally:
         rf.close()
         if executor is not None:
-            try:
-                executor.close()
-            except Exception:  # noqa: BLE001 - shutting down after Ctrl-C: the rows are on disk already
-                pass
+            _close_ignoring_signals(executor)
     t_end = time.monotonic()
     wall, flying = t_end - t0, t_end - t_ready
     store.append_run_record(out, {
