@@ -65,9 +65,15 @@ def test_local_cluster_and_resume_give_the_serial_rows(model_path, serial_rows, 
 
 
 def _apfd_mc(model_path, out, *extra, n=N):
-    return children.popen([sys.executable, "-m", "apfd.mc.cli", str(model_path), "--encounters", str(n), "--seed",
-                           str(SEED), "--out", str(out), "--quiet", *extra], cwd=REPO, start_new_session=True,
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Started as from a terminal, Ctrl-C at its default also where the suite runs with it ignored
+    # (a background job, `make test &`): an ignored signal stays ignored in a child, a handled one not.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return children.popen([sys.executable, "-m", "apfd.mc.cli", str(model_path), "--encounters", str(n), "--seed",
+                               str(SEED), "--out", str(out), "--quiet", *extra], cwd=REPO, start_new_session=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _wait_rows(path: Path, proc, at_least: int, timeout_s: float = 120.0) -> None:
@@ -101,40 +107,24 @@ def _kill_group(proc) -> None:
     proc.wait(timeout=10)
 
 
-def _interrupt_after_first_rows(model_path, out: Path, many: int) -> bool:
-    """apfd-mc over ``many`` encounters, Ctrl-C once the first task's rows are on disk: it exits
-    130 and its workers with it (True), or it had finished all of them first (False)."""
+def test_ctrl_c_stops_the_workers_and_leaves_a_resumable_file(model_path, serial_rows, tmp_path):
+    out = tmp_path / "int"
+    # Ten times the serial run's encounters: N of them finish in well under the 0.2 s between two
+    # looks at the file, so the interrupt would come after the end (exit 0, nothing to resume).
+    many = 10 * N
     proc = _apfd_mc(model_path, out, "--workers", "2", "--batch", "1", n=many)
     try:
         _wait_rows(out / store.RESULTS, proc, 3)
         os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
         _, err = proc.communicate(timeout=60)
-        records = store.read_run_records(out)
-        if records and records[-1]["status"] == "complete":  # the interrupt came at or after the end
-            assert proc.returncode == 0, (proc.returncode, err)
-            assert len(store.canonical_rows(out / store.RESULTS)) == 3 * many
-            return False
-        assert proc.returncode == 130, (proc.returncode, err, records)
+        assert proc.returncode == 130, err
         assert "--resume" in err and "Traceback" not in err
         deadline = time.monotonic() + 20
         while _group_alive(proc.pid) and time.monotonic() < deadline:
             time.sleep(0.2)
         assert not _group_alive(proc.pid), "worker processes outlived apfd-mc"
-        return True
     finally:
         _kill_group(proc)
-
-
-def test_ctrl_c_stops_the_workers_and_leaves_a_resumable_file(model_path, serial_rows, tmp_path):
-    # Ten times the serial run's encounters: N of them finish in well under the 0.2 s between two
-    # looks at the file. On a loaded machine (the suite at -n 4 on 2 cores) a look can come late
-    # enough for all of them to finish first: then once more, ten times as many.
-    for many in (10 * N, 100 * N):
-        out = tmp_path / f"int{many}"
-        if _interrupt_after_first_rows(model_path, out, many):
-            break
-    else:
-        raise AssertionError(f"apfd-mc finished {many} encounters before the interrupt")
     assert store.read_run_records(out)[-1]["status"] == "interrupted"
     assert mc(model_path, out, "--workers", "0", "--resume", n=many) == 0
     rows = store.canonical_rows(out / store.RESULTS)
