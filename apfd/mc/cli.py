@@ -18,6 +18,7 @@ without Dask. Exit status: 0; 2 on bad input (model, options, an unreachable sch
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import logging
@@ -185,13 +186,10 @@ class _Dask:
             # The worker processes start with Ctrl-C ignored (an ignored signal stays ignored in a
             # child): Ctrl-C reaches the whole process group, and it is this process that stops
             # them, after the last whole batch is on disk, instead of each dying with a traceback.
-            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-            try:
+            with _ignoring(signal.SIGINT):
                 self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                             scheduler_port=0, dashboard_address="127.0.0.1:0",
                                             silence_logs=logging.ERROR)
-            finally:
-                signal.signal(signal.SIGINT, previous)
             self.client = Client(self.cluster)
         self.n_workers = len(self.client.scheduler_info()["workers"])
 
@@ -225,17 +223,13 @@ def _terminate(signum: int, frame: object) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
-def _close_ignoring_signals(executor: _Dask) -> None:
-    """Stop the workers with Ctrl-C and SIGTERM ignored: the stop is bounded (the close
-    timeouts), and a signal in the middle of it would end this process with a traceback and
-    perhaps leave workers behind (measured: a Ctrl-C just after the last rows). What finished
-    is on disk already."""
+@contextlib.contextmanager
+def _ignoring(*signals: signal.Signals) -> Iterator[None]:
+    """These signals ignored meanwhile (handlers can be set in the main thread only)."""
     held = threading.current_thread() is threading.main_thread()
-    previous = [(sig, signal.signal(sig, signal.SIG_IGN)) for sig in (signal.SIGINT, signal.SIGTERM)] if held else []
+    previous = [(sig, signal.signal(sig, signal.SIG_IGN)) for sig in signals] if held else []
     try:
-        executor.close()
-    except Exception:  # noqa: BLE001 - shutting down: the rows are on disk already
-        pass
+        yield
     finally:
         for sig, handler in previous:
             signal.signal(sig, handler)
@@ -316,7 +310,14 @@ def _main(args: argparse.Namespace) -> int:
     finally:
         rf.close()
         if executor is not None:
-            _close_ignoring_signals(executor)
+            # Ctrl-C and SIGTERM ignored while the workers stop: the stop is bounded (the close
+            # timeouts), and a signal in the middle of it ended this process with a traceback
+            # (a Ctrl-C just after the last rows). What finished is on disk already.
+            with _ignoring(signal.SIGINT, signal.SIGTERM):
+                try:
+                    executor.close()
+                except Exception:  # noqa: BLE001 - shutting down: the rows are on disk already
+                    pass
     t_end = time.monotonic()
     wall, flying = t_end - t0, t_end - t_ready
     store.append_run_record(out, {
