@@ -1391,7 +1391,8 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                 d2 = dn * dn + de * de
 
                 def reach2(rel, m=None):  # fast._Cutoff.reach_m squared, elementwise; rises with rel
-                    b_sp, s_o, cl, bs = (x if m is None else _at(x, m) for x in (bsp, s_own, closing, base))
+                    b_sp, s_o, cl, bs, tt, mg, pr = (x if m is None else _at(x, m)
+                                                     for x in (bsp, s_own, closing, base, ttr, margin, pred))
                     if isinstance(cl, np.ndarray):
                         rr = np.where(cl & (rel > b_sp), rel, b_sp)
                         rr = np.where(cl & (s_o > rr), s_o, rr)
@@ -1400,9 +1401,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                         rr = np.where(s_o > rr, s_o, rr)
                     else:
                         rr = b_sp
-                    reach = (ttr if m is None else _at(ttr, m)) * rr
+                    reach = tt * rr
                     reach = np.where(reach < bs, bs, reach)
-                    reach = reach + ((margin if m is None else _at(margin, m)) + (pred if m is None else _at(pred, m)) * b_sp)
+                    reach = reach + (mg + pr * b_sp)
                     return reach * reach
 
                 # |v_j - v_own| is math.hypot's: sqrt(x*x + y*y) is within a few ulps of it, which
