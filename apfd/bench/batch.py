@@ -121,9 +121,15 @@ def measure(quick: bool = False, progress: Callable[[str], None] = lambda s: Non
             "encounters": encounters(progress=progress)}
 
 
+#: The issue's targets: real time per CPU second by swarm size (5b), and the two-vehicle
+#: encounters' speed-up over the fast engine (5c).
+SWARM_TARGETS = {256: 10.0, 1000: 1.0}
+ENCOUNTER_TARGET = 10.0
+
+
 def targets(p: dict[str, Any]) -> list[tuple[str, str, str, bool | None]]:
     out = []
-    for n, want in ((256, 10.0), (1000, 1.0)):
+    for n, want in SWARM_TARGETS.items():
         r = next((x for x in p["swarm"] if x["vehicles"] == n), None)
         if r:
             out.append((f"(5b) batch engine, {n} vehicles", f">= {want:g}x real time on one core",
@@ -132,9 +138,9 @@ def targets(p: dict[str, Any]) -> list[tuple[str, str, str, bool | None]]:
     for e in _encounter_rows(p):
         two = e["subset"] == "two vehicles"
         out.append((f"(5c) batch engine, Monte Carlo encounters ({e['subset']})",
-                    ">= 10x the fast engine" if two else "(the safety case's runs)",
+                    f">= {ENCOUNTER_TARGET:g}x the fast engine" if two else "(the safety case's runs)",
                     f"{e['speedup']:.1f}x ({e['batch_cpu_ms_per_encounter']:.1f} vs "
-                    f"{e['fast_cpu_ms_per_encounter']:.1f} ms CPU per encounter)", e["speedup"] >= 10.0 if two else None))
+                    f"{e['fast_cpu_ms_per_encounter']:.1f} ms CPU per encounter)", e["speedup"] >= ENCOUNTER_TARGET if two else None))
     return out
 
 
@@ -190,7 +196,7 @@ def bounds(p: dict[str, Any]) -> list[str]:
                    f"centre of a {big['radius_m']:.0f} m circle ({big['neighbors_per_tick']:.1f} neighbours per tick), "
                    f"not the crowd where all meet (after about {big['radius_m'] / 10:.0f} s).")
     mid = next((x for x in p["swarm"] if x["vehicles"] == 256), None)
-    if mid and mid["real_time_factor_cpu"] < 10:
+    if mid and mid["real_time_factor_cpu"] < SWARM_TARGETS[256]:
         # The per-call figures are a section timer's at 845ea74 (not this run's).
         out.append(f"(5b) 256 vehicles: {mid['real_time_factor_cpu']:.1f}x per CPU second, "
                    f"{mid['neighbors_per_tick']:.0f} neighbours per tick in the crowd at the centre. A section "
@@ -201,7 +207,7 @@ def bounds(p: dict[str, Any]) -> list[str]:
                    f"arrays of 50 to 5 000 elements, whose fixed cost dominates. The same code's figure varies "
                    f"by about 15 % between runs on this VM (CPU time too).")
     e = next((x for x in _encounter_rows(p) if x["subset"] == "two vehicles"), None)
-    if e and e["speedup"] < 10:
+    if e and e["speedup"] < ENCOUNTER_TARGET:
         # The profile's figures are a section timer's at the commit named (not this run's).
         out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. A section timer on {e['batch_encounters']} runs "
                    f"at once (at a3241d5, load 2.1) puts the batch at about 13 s CPU: the loop 10.8 s, about 0.54 ms "
@@ -214,7 +220,7 @@ def bounds(p: dict[str, Any]) -> list[str]:
                    f"fast engine going on from the batch's state, not from the start) would save most of the "
                    f"tail and the handed runs' first 150 s (about 10 %), and fewer numpy calls per control tick.")
     for r in p["swarm"]:
-        want = 10.0 if r["vehicles"] == 256 else 1.0 if r["vehicles"] == 1000 else None
+        want = SWARM_TARGETS.get(r["vehicles"])
         if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:
             out.append(f"(5b) {r['vehicles']} vehicles: met on CPU time ({r['real_time_factor_cpu']:.1f}x) but not on "
                        f"the wall clock ({r['real_time_factor']:.1f}x): this process got "
