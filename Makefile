@@ -41,9 +41,9 @@ paper: $(STAMP)
 suite: $(STAMP)
 	$(PY) tools/suite
 
-# The Monte Carlo safety case (docs/safety-case.md): 25 000 encounters (about 20 900 cooperative: 0 LoS in them bounds P(LoS) below 1.5e-4) x off,paper,safe, resumable.
+# The Monte Carlo safety case (docs/safety-case.md): tools/safety_case's default of 25 000 encounters (about 20 900 cooperative: 0 LoS in them bounds P(LoS) below 1.5e-4) x off,paper,safe, resumable.
 safety-case: $(STAMP)
-	$(PY) tools/safety_case --encounters 25000
+	$(PY) tools/safety_case
 
 clean:
 	rm -rf out .pytest_cache build *.egg-info

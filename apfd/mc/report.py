@@ -383,7 +383,7 @@ def markdown(*, summary: dict, collected: Collected, model: EncounterModel, mode
                   + "; ".join(f"encounter {d['encounter']} {d['preset']}: {', '.join(d['fields'])}" for d in bad[:5])
                   + ")."), ""]
     lines += ["## Reproduce", "",
-              f"`make safety-case` (= `{command} --encounters 25000`: flies into `out/mc/safety-case/`, resumable, then "
+              f"`make safety-case` (= `{command} --encounters {c.encounters}`: flies into `out/mc/safety-case/`, resumable, then "
               f"renders); `{command} --results DIR --no-run` renders an existing run. Any one encounter: "
               f"`apfd-mc {model_path} --seed {seed} ...` or a file of `{worst_dir}/`; how it all works: "
               "[monte-carlo.md](monte-carlo.md).", ""]
