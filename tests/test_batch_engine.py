@@ -243,24 +243,96 @@ def test_run_many_takes_a_time_limit_per_run():
     assert_tracks_close("head_on, 30 s", fast.run(s, 0, max_time_s=30.0), short)
 
 
+def assert_same_run(name, want, got) -> None:
+    """Bit for bit: tracks, landing times, the run's length, and every counter the batch reports."""
+    assert_tracks_close(name, want, got)
+    for ta, tb in zip(want.tracks.values(), got.tracks.values()):
+        for f in ("t_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s"):
+            assert getattr(ta, f) == getattr(tb, f), f"{name}, vehicle {ta.vehicle_id}: {f} not bit for bit"
+    for key, n in got.counters.items():
+        assert want.counters.get(key) == n, f"{name}: counter {key}"
+    assert got.info["timed_out"] == want.info["timed_out"] and got.info["limit_s"] == want.info["limit_s"]
+
+
 @pytest.mark.slow
-def test_stragglers_are_handed_to_the_fast_engine():
+def test_stragglers_are_handed_to_the_fast_engine(monkeypatch):
     head_on = scenario.load(REPO / "configs/scenarios/suite/head_on.yaml")
     long = scenario.load(REPO / "configs/scenarios/suite/overtake.yaml")  # 151 s: the straggler
     runs = [head_on] * batch.MIN_BATCH_RUNS + [long]
+    monkeypatch.setattr(batch, "HAND_OFF_VEHICLES", 2)  # only the straggler's two vehicles left
     got = batch.run_many(runs, list(range(len(runs))))
-    assert [r.info.get("flown_by") for r in got] == [None] * batch.MIN_BATCH_RUNS + ["fast"]
+    assert [r.info.get("flown_by") for r in got] == [None] * batch.MIN_BATCH_RUNS + ["batch, then fast"]
+    assert max(r.sim_time_s for r in got[:-1]) <= got[-1].info["handed_over_s"] < got[-1].sim_time_s
     alone = batch.run_many([head_on], [0])  # a size with too few runs for a batch
     assert alone[0].info.get("flown_by") == "fast"
     for seed, (s, r) in enumerate(zip(runs, got)):
-        assert_tracks_close(f"run {seed}", fast.run(s, seed), r)
+        assert_same_run(f"run {seed}", fast.run(s, seed), r)
+
+
+@pytest.mark.parametrize("at_s", [12.0, 40.0])
+def test_a_run_handed_over_in_mid_flight_is_the_fast_engines(monkeypatch, at_s):
+    """Every run handed to the fast engine at ``at_s``, in mid-encounter: model state, tables,
+    controller memory (safe preset), beacons in flight (delay, reordering, duplicates) and the
+    counters carry over; a full table's least-recently-updated order too."""
+    named = [n for n in _scenarios() if n[0] in ("head_on", "four_way_faults", "overtake_delayed_climbing")]
+    monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
+    monkeypatch.setattr(batch, "HAND_OFF_VEHICLES", 10**6)
+    monkeypatch.setattr(batch, "HAND_OFF_AFTER_S", at_s)
+    got = batch.run_many([s for _, s in named], [3] * len(named))
+    for (name, s), r in zip(named, got):
+        assert r.info["flown_by"] == "batch, then fast" and r.info["handed_over_s"] == at_s
+        assert_same_run(name, fast.run(s, 3), r)
+    monkeypatch.setattr(fast, "MAX_NEIGHBORS", 2)  # of three senders: tables fill, evict by update order
+    full = scenario.load(REPO / "configs/scenarios/suite/four_way.yaml",
+                         ("faults.beacon_loss=0.3", "faults.beacon_delay_s=0.2", "faults.beacon_reorder=0.3"))
+    r = batch.run_many([full], [1])[0]
+    assert r.info["flown_by"] == "batch, then fast" and r.counters.get("table_table_full", 0) > 0
+    assert_same_run("four_way, 2-sender tables", fast.run(full, 1), r)
+
+
+@pytest.mark.parametrize("max_neighbors", [fast.MAX_NEIGHBORS, 2])  # 2 of three senders: tables fill
+def test_the_state_handed_over_is_the_fast_engines(monkeypatch, max_neighbors):
+    """What the fast engine is handed in mid-flight is what it has itself at that step: each
+    vehicle's model state, telemetry, progress, controller memory (gate hold included), beacon
+    sequence, and table entries (beacons, receive times, update order where a table can fill)."""
+    monkeypatch.setattr(fast, "MAX_NEIGHBORS", max_neighbors)
+    s = scenario.load(REPO / "configs/scenarios/suite/four_way.yaml",
+                      ("apf.gate_hold_s=20", "faults.beacon_delay_s=0.2", "faults.beacon_reorder=0.3",
+                       "faults.beacon_duplicate=0.2", "faults.clock_offset_s=0.05"))
+    at_s, seed = 18.0, 2
+
+    def state(vehicles):
+        return [(dataclasses.replace(v.state, phase_s=0.0), v.own, v.own_speed, v.progress, v.memory, v.seq, v.alive,
+                 v.landing, list(v.table._entries.items()) if max_neighbors < len(vehicles) - 1 else
+                 sorted(v.table._entries.items())) for v in vehicles]  # RTL's clock is not carried (phase_s)
+
+    handed = []
+    real_fly = fast.fly
+
+    def spy(scen, z, vehicles, *args, **kwargs):
+        handed.append((args[2], state(vehicles)))
+        return real_fly(scen, z, vehicles, *args, **kwargs)
+
+    monkeypatch.setattr(fast, "fly", spy)
+    monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
+    monkeypatch.setattr(batch, "HAND_OFF_VEHICLES", 10**6)
+    monkeypatch.setattr(batch, "HAND_OFF_AFTER_S", at_s)
+    batch.run_many([s], [seed])
+    vehicles, cut_on, deliver_r = fast.setup(s, seed)
+    for v in vehicles:
+        v.sample_telemetry()
+    real_fly(s, seed, vehicles, cut_on, deliver_r, -int(fast.WARMUP_S * fast.PHYSICS_HZ), at_s)  # to at_s
+    assert [k for k, _ in handed] == [int(at_s * fast.PHYSICS_HZ)]
+    want = state(vehicles)
+    assert any(v.memory.gated for v in vehicles) and all(len(v.table) for v in vehicles)  # something to carry
+    for i, (got_i, want_i) in enumerate(zip(handed[0][1], want)):
+        assert got_i == want_i, f"vehicle {i}"
 
 
 def _every_run_on_the_batch_engine(monkeypatch) -> None:
     """No run is too small a batch for the batch engine, and none is handed to the fast engine."""
     monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
-    monkeypatch.setattr(batch, "HAND_OFF_RUNS", 0)
-    monkeypatch.setattr(batch, "HAND_OFF_TAIL", math.inf)
+    monkeypatch.setattr(batch, "HAND_OFF_VEHICLES", 0)
 
 
 def _untimed(rows: list[dict]) -> list[dict]:

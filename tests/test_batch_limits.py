@@ -35,9 +35,13 @@ def _runs():
     return out
 
 
-@pytest.mark.parametrize("hand_off", [False, True])  # True: too few runs, all on the fast engine
-def test_limits_from_a_reference_in_the_same_batch_are_the_fast_engines(hand_off):
+@pytest.mark.parametrize("hand_off", [False, True, "mid-flight"])  # True: too few runs, all on the fast engine
+def test_limits_from_a_reference_in_the_same_batch_are_the_fast_engines(hand_off, monkeypatch):
     runs = _runs()
+    if hand_off == "mid-flight":  # every run handed over at 40 s, before the references end
+        monkeypatch.setattr(batch, "MIN_BATCH_RUNS", 1)
+        monkeypatch.setattr(batch, "HAND_OFF_VEHICLES", 10**6)
+        monkeypatch.setattr(batch, "HAND_OFF_AFTER_S", 40.0)
     got = batch.run_many([s for s, _, _, _ in runs], [z for _, z, _, _ in runs], hand_off=hand_off,
                          limit_from=[None if r is None else (src, r) for _, _, r, src in runs])
     want = []
@@ -51,6 +55,8 @@ def test_limits_from_a_reference_in_the_same_batch_are_the_fast_engines(hand_off
     assert cut[:3] == [True] * 3 and not cut[4]  # the limits from the references cut the three
     assert got[7].sim_time_s == 1.0
     assert got[7].info.get("flown_by") == "fast"  # it had flown past the limit: flown again
+    if hand_off == "mid-flight":
+        assert all(g.info.get("handed_over_s") == 40.0 for i, g in enumerate(got) if i != 7)
 
 
 def test_limit_from_is_checked():

@@ -79,6 +79,7 @@ def _compare(label: str, scens: list, seeds: list, n_fast: int,
            "fast_sim_s_per_encounter": sim_fast / len(pick), "batch_sim_s_per_encounter": sim_batch / len(scens),
            "vehicles_per_encounter": sum(len(s.vehicles) for s in scens) / len(scens),
            "flown_by_fast": sum(1 for r in got if r.info.get("flown_by") == "fast"),
+           "handed_over": sum(1 for r in got if r.info.get("flown_by") == "batch, then fast"),
            "same_tracks": same}
     # Per simulated second, so that a sample with a few more long runs compares fairly.
     out["speedup"] = (cpu_f / sim_fast) / (cpu_b / sim_batch)
@@ -162,7 +163,8 @@ def tables(p: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
     for e in _encounter_rows(p):
         rows += [[e["subset"], "fast (one by one)", str(e["fast_encounters"]), f"{e['fast_cpu_s']:.1f}",
                   f"{e['fast_cpu_ms_per_encounter']:.1f}", f"{e['fast_sim_s_per_encounter']:.0f}", "1x", "-"],
-                 [e["subset"], "batch (run_many)", str(e["batch_encounters"]), f"{e['batch_cpu_s']:.1f}",
+                 [e["subset"], "batch (run_many)" + (f"; {e['handed_over']} finished by the fast engine"
+                                                     if e.get("handed_over") else ""), str(e["batch_encounters"]), f"{e['batch_cpu_s']:.1f}",
                   f"{e['batch_cpu_ms_per_encounter']:.1f}", f"{e['batch_sim_s_per_encounter']:.0f}",
                   f"{e['speedup']:.1f}x", "yes" if e["same_tracks"] else "NO"]]
     if rows:
@@ -180,7 +182,8 @@ NOTES = {
     "5c": ["Encounters of the Monte Carlo's model (configs/mc/default.yaml) flown with the safe preset:",
            "as many as one `apfd-mc --engine batch` task flies at once (1000 encounters x 3 presets),",
            "all of them at once by `batch.run_many` (one group of arrays per encounter, groups of",
-           "widths 2, 4, 8; the few runs left far beyond the median handed to the fast engine), and",
+           "widths 2, 4, 8; the last runs handed over to the fast engine in mid-flight once at most",
+           f"{batch.HAND_OFF_VEHICLES} vehicles are left flying in them), and",
            "every k-th of the same ones (the same mix) one by one on the fast engine, half of them before",
            "the batch and half after it (the shared machine's load drifts), both by CPU time of this",
            "process. The speed-up is per simulated second (a sample with a long run more or less compares",
@@ -209,16 +212,11 @@ def bounds(p: dict[str, Any]) -> list[str]:
     e = next((x for x in _encounter_rows(p) if x["subset"] == "two vehicles"), None)
     if e and e["speedup"] < ENCOUNTER_TARGET:
         # The profile's figures are a section timer's at the commit named (not this run's).
-        out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. A section timer on {e['batch_encounters']} runs "
-                   f"at once (at a3241d5, load 2.1) puts the batch at about 13 s CPU: the loop 10.8 s, about 0.54 ms "
-                   f"a physics step fixed plus 0.37 us per live vehicle, 5.6 s of it in the control ticks (about "
-                   f"0.27 ms a tick fixed, whatever its size); outside the loop setup 0.5 s, collecting the tracks "
-                   f"0.6 s and 1.1 s (8 %) for the 5 runs handed to the fast engine (3 deadlocks flying to their "
-                   f"limit of about 400 s), flown again from the start. In the loop's tail 2 819 of the 7 550 "
-                   f"steps carry fewer than 300 live vehicles and cost 1.4 s (0.49 ms a step, where the fast "
-                   f"engine takes about 7 us per vehicle and step). What is left: a hand-off in mid-run (the "
-                   f"fast engine going on from the batch's state, not from the start) would save most of the "
-                   f"tail and the handed runs' first 150 s (about 10 %), and fewer numpy calls per control tick.")
+        out.append(f"(5c) two-vehicle encounters: {e['speedup']:.1f}x. A section timer on 2 495 runs at once (at "
+                   f"a3241d5, load 2.1) put the batch's loop at about 0.54 ms a physics step fixed plus 0.37 us per "
+                   f"live vehicle, 5.6 s of its 10.8 s in the control ticks (about 0.27 ms a tick fixed, whatever its "
+                   f"size): numpy calls on arrays of a few thousand elements, whose fixed cost dominates. The same "
+                   f"code's figure varies by about 8 % between runs on this VM (CPU time too).")
     for r in p["swarm"]:
         want = SWARM_TARGETS.get(r["vehicles"])
         if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:

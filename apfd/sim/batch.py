@@ -47,7 +47,10 @@ from typing import Callable, NamedTuple, Sequence
 import numpy as np
 
 from apfd.core import apf
-from apfd.core.apf import COINCIDENT_M, REPULSION_CEILING_M_S, ApfParams
+from apfd.core.apf import COINCIDENT_M, REPULSION_CEILING_M_S, ApfParams, ControllerMemory
+from apfd.core.mission import Progress
+from apfd.core.neighbors import NeighborTable
+from apfd.core.state import OwnState
 from apfd.sim import fast, model
 from apfd.sim.model import Mode
 from apfd.sim.scenario import Scenario
@@ -1016,11 +1019,11 @@ def run_many(scenarios: Sequence[Scenario], seeds: Sequence[int], *, progress: C
 
     Runs are batched by width (2, 4, 8, ... vehicles: a run of 3 rides in a group of 4).
     ``hand_off``: a batch costs a fixed number of numpy calls per step however few runs are
-    in it, so the runs of a width with fewer than ``MIN_BATCH_RUNS`` runs, and the last
-    stragglers of a batch (at most ``HAND_OFF_RUNS`` left, or a few past ``HAND_OFF_TAIL``
-    times the median run's length: deadlocks flying to their time limit), are flown from the
-    start on the fast engine instead, which gives the same tracks bit for bit; their results
-    say ``info["flown_by"] = "fast"``.
+    in it, so the runs of a width with fewer than ``MIN_BATCH_RUNS`` runs are flown on the fast
+    engine instead (``info["flown_by"] = "fast"``), and once at most ``HAND_OFF_VEHICLES``
+    vehicles are left flying in a batch (its last stragglers, and deadlocks flying to their time
+    limit), the fast engine goes on with their runs from the batch's state (``"batch, then
+    fast"``, ``info["handed_over_s"]``). Either gives the same tracks bit for bit.
 
     ``limit_from``: per run, None or ``(i, rule)``: the run's time limit is ``rule(landed)`` of
     run ``i``'s touchdown times, known when run ``i`` ends; until then it has none. So a run
@@ -1112,9 +1115,79 @@ _TRACK_FIELDS = (("t_s", np.float64), ("north_m", np.float64), ("east_m", np.flo
                  ("vn_m_s", np.float64), ("ve_m_s", np.float64), ("vd_m_s", np.float64), ("airborne", np.int8),
                  ("wp_reached", np.intc))
 MIN_BATCH_RUNS = 16  # fewer runs of one size than this: the fast engine flies them (same tracks)
-HAND_OFF_RUNS = 4  # at most this many runs left: the fast engine finishes them
-HAND_OFF_TAIL = 2.0  # ... or under 2 % of the batch, this many times the median run's length
-HAND_OFF_AFTER_S = 30.0  # ... once the batch has flown this long (short batches end by themselves)
+# A batch's step costs about 0.5 ms however few vehicles it carries, the fast engine's about
+# 7 us per vehicle (measured, two-vehicle encounters): with this many vehicles left in the
+# batch's runs, the fast engine goes on with them from where they are.
+HAND_OFF_VEHICLES = 64
+HAND_OFF_AFTER_S = 30.0  # not before the batch has flown this long (short batches end by themselves)
+
+
+def _in_flight(pending: dict[int, list[tuple[np.ndarray, bool]]], F: _Fleet, groups: np.ndarray
+               ) -> dict[int, np.ndarray]:
+    """The deliveries still due to the vehicles of ``groups`` (a mask of runs): per run, one
+    array of rows (due step, receiver, sender column, sequence number, creation order)."""
+    parts = [np.vstack((np.full(E.shape[1], d), E)) for d, items in pending.items() for E, _ in items]
+    if not parts:
+        return {}
+    D = np.concatenate(parts, axis=1)
+    g = F.group.take(D[1])
+    D = D.compress(groups.take(g), axis=1)
+    g = F.group.take(D[1])
+    return {int(h): D.compress(g == h, axis=1).T for h in np.unique(g)}
+
+
+def _handed_over(F: _Fleet, scen: Scenario, g: int, due: np.ndarray | None
+                 ) -> tuple[list[fast._Vehicle], fast.Pending]:
+    """Run ``g``'s vehicles as fast.fly needs them where the batch handed the run over (its
+    state stays as it was then): the fast engine's own vehicles (``fast.setup``'s, kept in
+    ``F``) given the batch's state, and the deliveries ``due`` (from :func:`_in_flight`) as
+    their beacons in flight.
+
+    The vehicle model's state takes every field GUIDED and LAND read or write (the batch
+    flies only those); RTL's clock (``phase_s``) stays at the hover's: neither reads it."""
+    size = F.size
+    first = g * size
+    vehicles = F.vehicles[first:first + len(scen.vehicles)]
+    by_index = {first + i: v for i, v in enumerate(vehicles)}
+    first_send = [-int(fast.WARMUP_S * fast.PHYSICS_HZ)] * len(vehicles)
+    for i, v in enumerate(vehicles):  # each sends once per beacon period from the warm-up on
+        first_send[i] += (v.bcn_phase - first_send[i]) % fast.BCN_STEPS
+
+    def beacon(sender: int, seq: int) -> fast.SimBeacon:
+        v = by_index[sender]
+        n, e, d, vn, ve, vd, speed = F.bcn[sender * F.ring + seq % F.ring].tolist()
+        t = (first_send[sender - first] + (seq - 1) * fast.BCN_STEPS) / fast.PHYSICS_HZ
+        return fast.SimBeacon(v.id, v.epoch, seq, int(round(t * 1e6)) + v.clock_us, n, e, d, vn, ve, vd, speed)
+
+    for x, v in by_index.items():
+        v.state = dataclasses.replace(
+            v.state, **{f: float(getattr(F, f)[x]) for f in ("north_m", "east_m", "down_m", "vn_m_s", "ve_m_s",
+                                                            "vd_m_s", "sp_vn_m_s", "sp_ve_m_s", "sp_vd_m_s",
+                                                            "sp_age_s", "target_down_m")},
+            **{f: bool(getattr(F, f)[x]) for f in ("guided_velocity", "landed", "armed")}, mode=Mode(int(F.mode[x])))
+        row = F.own_m[x].tolist()
+        v.own, v.own_speed = OwnState(*row[:6]), row[6]
+        v.seq, v.alive, v.landing = int(F.seq[x]), bool(F.alive[x]), bool(F.landing[x])
+        v.progress = Progress(int(F.progress[x]))
+        senders = F.col_sender[x * size:(x + 1) * size]
+        sid = F.id.take(senders).tolist()
+        cols = np.flatnonzero(F.has_side[x]).tolist()
+        gated = np.flatnonzero(F.gated_at[x] > -np.inf).tolist()
+        last_t = float(F.last_t[x])
+        v.memory = ControllerMemory(
+            None if math.isnan(last_t) else last_t, (float(F.last_cn[x]), float(F.last_ce[x])),
+            tuple(sorted((sid[c], int(F.side[x, c]), float(F.side_since[x, c])) for c in cols)),
+            tuple(sorted((sid[c], float(F.gated_at[x, c])) for c in gated)))
+        table = NeighborTable(v.id, timeout_s=fast.NEIGHBOR_TIMEOUT_S, max_senders=fast.MAX_NEIGHBORS)
+        held = np.flatnonzero(F.held_seq[x])
+        for c in held[np.argsort(F.upd[x, held], kind="stable")].tolist():  # least recently updated first
+            table.offer(beacon(int(senders[c]), int(F.held_seq[x, c])), float(F.rx_s[x, c]))
+        v.table = table
+    pending: fast.Pending = defaultdict(list)
+    if due is not None:
+        for d, r, col, seq, _ in due[np.argsort(due[:, 4], kind="stable")].tolist():  # in the order sent
+            pending[d].append((by_index[r], beacon(int(F.col_sender[r * size + col]), seq)))
+    return vehicles, pending
 
 
 def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, hand_off=False,
@@ -1132,7 +1205,9 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                                                      "ticks", "neighbors_passed", "neighbors_cut")}
     cnt_v = {k: np.zeros(V, dtype=np.int64) for k in ("beacons_sent", "deliveries", "ticks", "neighbors_passed",
                                                        "neighbors_cut")}  # per vehicle, summed per run at the end
-    handed = np.zeros(G, dtype=bool)  # runs the fast engine finishes (see run_many's hand_off)
+    handed = np.zeros(G, dtype=bool)  # runs the fast engine flies again from the start
+    handed_at = np.full(G, -1)  # the step from which the fast engine goes on with a run (see run_many)
+    due: dict[int, np.ndarray] = {}  # by run handed over: its deliveries in flight (_in_flight)
     ctl_ok = np.zeros(V, dtype=bool)  # may tick (see the loop)
     rules = rules or [None] * G
     waiting: dict[int, list[tuple[int, Callable]]] = defaultdict(list)  # run -> the runs whose limit it gives
@@ -1571,17 +1646,8 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         if k >= 0 and k % fast.TRACK_STEPS == 0:
             record(t, np.flatnonzero(live))
         stop = running & ((remaining == 0) | (t >= F.limit_s))
-        if hand_off and G > HAND_OFF_RUNS and k % fast.PHYSICS_HZ == 0 and t >= HAND_OFF_AFTER_S:
-            n_run = int(running.sum())
-            ended = end_t[~running]
-            # Few left, or a few far beyond the typical run (deadlocks flying to their limit):
-            # a step costs about the same however few runs it carries.
-            if 0 < n_run and (n_run <= HAND_OFF_RUNS or (n_run <= G // 50 and len(ended)
-                                                         and t >= HAND_OFF_TAIL * float(np.median(ended)))):
-                handed |= running & ~stop
-                stop |= running
         if waiting and stop.any():
-            for h in np.flatnonzero(stop & ~handed):  # runs that give others their limit, ending now
+            for h in np.flatnonzero(stop):  # runs that give others their limit, ending now
                 for g, rule in waiting.pop(int(h), ()):
                     limit = set_limit(g, rule(landed(h)))
                     if running[g] and t >= limit:  # fast.run stops at the first step at or past it
@@ -1589,6 +1655,12 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
                         handed[g] |= (k - 1) / fast.PHYSICS_HZ >= limit  # it has flown past its limit
                     elif not running[g]:
                         handed[g] |= end_t[g] > limit
+        if hand_off and k % fast.PHYSICS_HZ == 0 and t >= HAND_OFF_AFTER_S:
+            going = running & ~stop
+            if 0 < np.count_nonzero(live & np.repeat(going, size)) <= HAND_OFF_VEHICLES:
+                handed_at[going] = k
+                due.update(_in_flight(pending, F, going))
+                stop |= going
         if stop.any():
             end_t[stop] = t
             running &= ~stop
@@ -1638,17 +1710,41 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
         res.info["flown_by"] = "fast"
         out[g] = res
 
-    for g in np.flatnonzero(handed):
-        if rules[g] is None:
-            fly_fast(g)
-    for h, deps in waiting.items():  # handed to the fast engine: the limits it gives, from its result
+    def fly_on(g: int) -> None:
+        k_g, part = int(handed_at[g]), out[g]
+        vehicles, in_flight = _handed_over(F, scenarios[g], g, due.get(g))
+        res = fast.fly(scenarios[g], seeds[g], vehicles, part.info["cutoff"], part.info["delivery_radius_m"], k_g,
+                       float(F.limit_s[g]), pending=in_flight, counters=part.counters, recorded=True,
+                       vehicle_params=vehicle_params, cutoff=cutoff)
+        # The tables' counts the batch keeps (it does not count what NeighborTable accepts).
+        counters = {c: n for c, n in res.counters.items()
+                    if not c.startswith("table_") or c in part.counters or (n and c in _BATCH_TABLE_COUNTS)}
+        out[g] = dataclasses.replace(res, engine=part.engine, wall_time_s=part.wall_time_s + res.wall_time_s,
+                                     counters=counters, info={**part.info, **res.info, "flown_by": "batch, then fast",
+                                                              "handed_over_s": k_g / fast.PHYSICS_HZ})
+
+    def finish(first: bool) -> None:  # the runs limits come from (first), or the others
+        for g in range(G):
+            if (rules[g] is None) == first:
+                if handed_at[g] >= 0:
+                    fly_on(g)
+                elif handed[g]:
+                    fly_fast(g)
+
+    finish(True)
+    for h, deps in waiting.items():  # finished by the fast engine: the limits it gives, from its result
         for g, rule in deps:
             out[g].info["limit_s"] = limit = set_limit(g, rule(_landed(out[h])))
-            handed[g] |= end_t[g] > limit
-    for g in np.flatnonzero(handed):
-        if rules[g] is not None:
-            fly_fast(g)
+            if handed_at[g] >= 0 and (handed_at[g] - 1) / fast.PHYSICS_HZ >= limit:  # flown past its limit
+                handed_at[g] = -1
+                handed[g] = True
+            elif handed_at[g] < 0:
+                handed[g] |= end_t[g] > limit
+    finish(False)
     return out
+
+
+_BATCH_TABLE_COUNTS = ("table_table_full", "table_evicted")  # the table counts a batch run reports
 
 
 def _results(F: _Fleet, scenarios, seeds, samples, end_t, cnt, counters, wall_each) -> list[RunResult]:

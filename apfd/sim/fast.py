@@ -79,6 +79,9 @@ HOLD_AFTER_TAKEOFF_S = 5.0  # settle at altitude before the start, as a stack ru
 REORDER_DELAY_S = (0.2, 0.5)  # a reordered beacon is held back this much more (as the stack relay)
 
 DT_S = 1.0 / PHYSICS_HZ
+#: The counters every run has (the tables' are added as ``table_<name>``).
+RUN_COUNTERS = ("beacons_sent", "deliveries", "lost", "duplicated", "reordered", "ticks", "neighbors_passed",
+                "neighbors_cut")
 
 
 def _steps(rate_hz: float) -> int:
@@ -396,13 +399,33 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
     daemon's defaults are the ArduCopter defaults and 1 m).
     """
     wall0 = time.perf_counter()
-    f = scenario.faults
     limit_s = max_time_s or scenario.max_time_s or 3.0 * estimate_time_s(scenario)
-    seed_key = _mix64(seed & _M64)
-    speed_bound = vehicle_params.WPNAV_SPEED_M_S  # the model never flies faster horizontally
     vehicles, cut_on, deliver_r = setup(scenario, seed, vehicle_params, cutoff, arrival_radius_m)
     for v in vehicles:
         v.sample_telemetry()
+    return fly(scenario, seed, vehicles, cut_on, deliver_r, -int(WARMUP_S * PHYSICS_HZ), limit_s,
+               progress=progress, vehicle_params=vehicle_params, cutoff=cutoff, wall0=wall0)
+
+
+#: Beacons in flight: due physics step -> (receiver, beacon), in the order they were sent.
+Pending = dict[int, list[tuple["_Vehicle", SimBeacon]]]
+
+
+def fly(scenario: Scenario, seed: int, vehicles: list[_Vehicle], cut_on: bool, deliver_r: float, k: int,
+        limit_s: float, *, pending: Pending | None = None, counters: dict[str, int] | None = None,
+        recorded: bool = False, progress: Callable[[str], None] | None = None,
+        vehicle_params: model.VehicleParams = model.DEFAULT_PARAMS, cutoff: bool = True,
+        wall0: float | None = None) -> RunResult:
+    """:func:`run`'s loop from physics step ``k`` on, with ``vehicles`` (from :func:`setup`) as
+    they are at the start of that step: their model state, telemetry, tables, memory and
+    progress, ``pending`` the beacons in flight and ``counters`` the run's so far
+    (``recorded``: the step's track sample is taken). :func:`run` starts it before the
+    start; the batch engine hands a run over in mid-flight (the same tracks as :func:`run`'s
+    from the start, bit for bit, when the state is the one :func:`run` would have there)."""
+    wall0 = time.perf_counter() if wall0 is None else wall0
+    f = scenario.faults
+    seed_key = _mix64(seed & _M64)
+    speed_bound = vehicle_params.WPNAV_SPEED_M_S  # the model never flies faster horizontally
     # What a receiver learns from the beacon's PILOT ("not avoiding") flag, as the daemon does.
     kind_of = {v.id: neighbor_kind(not_avoiding=not v.avoid or v.hover) for v in vehicles}
     deliver_r2 = deliver_r * deliver_r
@@ -412,9 +435,8 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
     delay_steps = int(math.ceil(f.beacon_delay_s * PHYSICS_HZ - 1e-9))
     lossy, dup, reorder = f.beacon_loss > 0, f.beacon_duplicate > 0, f.beacon_reorder > 0
     immediate = delay_steps == 0 and not reorder
-    pending: dict[int, list[tuple[_Vehicle, SimBeacon]]] = defaultdict(list)
-    counters = {"beacons_sent": 0, "deliveries": 0, "lost": 0, "duplicated": 0, "reordered": 0, "ticks": 0,
-                "neighbors_passed": 0, "neighbors_cut": 0}
+    pending = defaultdict(list, pending or {})
+    counters = dict(counters) if counters is not None else dict.fromkeys(RUN_COUNTERS, 0)
 
     def groups(period: int, attr: str) -> list[list[_Vehicle]]:
         g: list[list[_Vehicle]] = [[] for _ in range(period)]
@@ -537,13 +559,15 @@ def run(scenario: Scenario, seed: int = 0, *, progress: Callable[[str], None] | 
             v.state = model.set_mode(v.state, Mode.LAND).state
             v.landing = True
 
-    k = -int(WARMUP_S * PHYSICS_HZ)
     last_report = time.perf_counter()
     t = k * DT_S
-    remaining = len(flying)
+    remaining = sum(1 for v in flying if v.alive)
+    record_from = max(0, k + 1 if recorded else k)
+    if use_grid and k % GRID_STEPS:
+        rebuild_grid()  # the grid of a step in mid-period: the one built then would be as good
     while True:
         t = k / PHYSICS_HZ
-        if k >= 0 and k % TRACK_STEPS == 0:
+        if k >= record_from and k % TRACK_STEPS == 0:
             for v in vehicles:
                 if v.alive:
                     v.record(t)
