@@ -9,6 +9,7 @@ import os
 import shutil
 import stat
 import subprocess
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -27,10 +28,21 @@ def install(*args: str, stage: Path | None = None, env: dict[str, str] | None = 
     if stage is not None:
         full_env["APFD_ROOT"] = str(stage)
     full_env.update(env or {})
-    argv = ["bash", str(SCRIPT), *args]
-    if user is not None:  # run unprivileged: it then cannot touch the system, bug or not
-        argv = ["setpriv", f"--reuid={user}", f"--regid={user}", "--clear-groups", *argv]
-    return subprocess.run(argv, env=full_env, capture_output=True, text=True, timeout=60)
+    if user is None:
+        return subprocess.run(["bash", str(SCRIPT), *args], env=full_env, capture_output=True, text=True, timeout=60)
+    # Run unprivileged: it then cannot touch the system, bug or not. That user may not be able
+    # to read this checkout (a clone under a 0700 directory), so it runs a copy of what
+    # install-pi reads, in a directory anyone can enter.
+    with tempfile.TemporaryDirectory(prefix="apfd-install-pi-") as tmp:
+        src = Path(tmp)
+        src.chmod(0o755)
+        for part in ("tools/install-pi", "configs/pi.yaml", "systemd", "docs"):
+            (src / part).parent.mkdir(parents=True, exist_ok=True)
+            copy = shutil.copytree if (ROOT / part).is_dir() else shutil.copy2
+            copy(ROOT / part, src / part)
+        argv = ["setpriv", f"--reuid={user}", f"--regid={user}", "--clear-groups", "bash", str(src / "tools/install-pi"),
+                *args]
+        return subprocess.run(argv, env=full_env, capture_output=True, text=True, timeout=60, cwd=src)
 
 
 def ok(result: subprocess.CompletedProcess[str]) -> str:
