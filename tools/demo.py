@@ -21,8 +21,10 @@ from pathlib import Path
 import yaml
 
 from apfd.sim import metrics, plots, scenario, stack
+from apfd.interrupt import interruptible
 
 
+@interruptible("demo")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config-dir", default="configs/demo", type=Path)

@@ -33,6 +33,7 @@ from typing import Any, Iterable, Iterator, Sequence
 
 from apfd.config import ConfigError
 from apfd.core.presets import PRESETS
+from apfd.interrupt import interruptible
 from apfd.mc import model as model_mod, stats
 from apfd.mc.runner import BATCH_ENGINE_TASK, DEFAULT_PRESETS, OFF, run_batch
 from apfd.mc import store
@@ -235,6 +236,7 @@ def _ignoring(*signals: signal.Signals) -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+@interruptible("apfd-mc")
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if threading.current_thread() is threading.main_thread():

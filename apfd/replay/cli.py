@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Callable
 
 from apfd import config as config_mod
+from apfd.interrupt import interruptible
 from apfd.replay import export, plots, report, tlog
 from apfd.replay.flights import ReplayError, counterfactual_params, group_logs, recorded_params, replay_run
 from apfd.replay.progress import ProgressBar
@@ -170,6 +171,7 @@ def run_tlogs(args: argparse.Namespace, paths: list[str]) -> int:
     return EXIT_OK
 
 
+@interruptible("apfd-replay")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     tlogs = [p for p in args.logs if p.lower().endswith(".tlog")]

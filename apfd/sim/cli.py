@@ -25,6 +25,7 @@ from apfd.sim import metrics, scenario as scenario_mod
 from apfd.sim.scenario import Scenario
 from apfd.sim.tracks import RunResult
 from apfd.core.rounding import rounded
+from apfd.interrupt import interruptible
 
 __all__ = ["main", "run_pair", "evaluate_pair", "parse_sweep", "sweep"]
 
@@ -229,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@interruptible("apfd-sim")
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     progress: Progress = _quiet if args.quiet else _stderr

@@ -1,0 +1,67 @@
+"""Ctrl-C at the command line: every long-running command stops with one line and exit 130,
+no traceback, and leaves no process behind (apfd-mc's own case is in test_mc_dask, the
+daemon's in its signal tests)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from apfd.interrupt import EXIT_INTERRUPTED, interruptible
+from apfd.sim import children
+from tests.test_mc_dask import _group_alive, _kill_group
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_interruptible_says_one_line_and_returns_130(capsys):
+    @interruptible("prog")
+    def main(argv: list[str] | None = None) -> int:
+        raise KeyboardInterrupt
+
+    assert main([]) == EXIT_INTERRUPTED == 130
+    assert capsys.readouterr().err == "prog: interrupted\n"
+    assert interruptible("prog")(lambda: 7)() == 7
+
+
+COMMANDS = {  # prog -> argv (long enough that the Ctrl-C comes in the middle)
+    "apfd-sim": [sys.executable, "-m", "apfd.sim.cli", "configs/scenarios/suite/circle.yaml", "--set", "circle.n=64"],
+    "paper": [sys.executable, "tools/paper", "--out", "{tmp}"],
+    "suite": [sys.executable, "tools/suite", "--out", "{tmp}"],
+    "demo": [sys.executable, "tools/demo.py", "--out", "{tmp}/demo"],  # the stack engine: daemons, autopilots
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("prog", COMMANDS)
+def test_ctrl_c_stops_a_command_with_one_line(prog, tmp_path):
+    argv = [a.format(tmp=tmp_path) for a in COMMANDS[prog]]
+    # As from a terminal: its own process group, Ctrl-C at its default (an ignored signal would
+    # stay ignored in the child, as under a background `make test &`).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = children.popen(argv, cwd=REPO, start_new_session=True, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    try:
+        first = proc.stdout.readline()  # it has started its work (each says what it will do)
+        assert first, f"{prog} said nothing and ended: {proc.wait(timeout=10)}"
+        time.sleep(2.0)
+        os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole process group
+        err, _ = proc.communicate(timeout=60)  # stdout and stderr
+        assert proc.returncode == EXIT_INTERRUPTED, (proc.returncode, err[-3000:])
+        assert "Traceback" not in err, err[-3000:]
+        assert err.strip().splitlines()[-1] == f"{prog}: interrupted"
+        deadline = time.monotonic() + 20
+        while _group_alive(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _group_alive(proc.pid), f"processes outlived {prog}"
+    finally:
+        _kill_group(proc)
