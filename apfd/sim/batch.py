@@ -1201,8 +1201,7 @@ def _run_many(scenarios, seeds, progress, max_time_s, cutoff, vehicle_params, ha
     max_senders = fast.MAX_NEIGHBORS
     can_fill = size - 1 > max_senders  # a neighbour table can fill up (else every offer is accepted or stale)
     counters = [defaultdict(int) for _ in range(G)]
-    cnt = {k: np.zeros(G, dtype=np.int64) for k in ("beacons_sent", "deliveries", "lost", "duplicated", "reordered",
-                                                     "ticks", "neighbors_passed", "neighbors_cut")}
+    cnt = {k: np.zeros(G, dtype=np.int64) for k in fast.RUN_COUNTERS}
     cnt_v = {k: np.zeros(V, dtype=np.int64) for k in ("beacons_sent", "deliveries", "ticks", "neighbors_passed",
                                                        "neighbors_cut")}  # per vehicle, summed per run at the end
     handed = np.zeros(G, dtype=bool)  # runs the fast engine flies again from the start

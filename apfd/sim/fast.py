@@ -564,7 +564,7 @@ def fly(scenario: Scenario, seed: int, vehicles: list[_Vehicle], cut_on: bool, d
     remaining = sum(1 for v in flying if v.alive)
     record_from = max(0, k + 1 if recorded else k)
     if use_grid and k % GRID_STEPS:
-        rebuild_grid()  # the grid of a step in mid-period: the one built then would be as good
+        rebuild_grid()  # handed over in mid-period: its cells allow for a whole period's flight
     while True:
         t = k / PHYSICS_HZ
         if k >= record_from and k % TRACK_STEPS == 0:
