@@ -542,7 +542,15 @@ def bounds(parts: dict[str, Any]) -> list[str]:
             t10 = _row(tw, neighbors=10)
             msg = (f"(4) CPU at 10 neighbours {n10['cpu_core_share']:.1%} of a core; with no neighbours at all the "
                    f"daemon used {idle['cpu_core_share']:.1%} (MAVSDK's telemetry and setpoints, the 10 Hz loop, "
-                   f"5 Hz beacons, the flight log: see 3c), so the baseline, not the neighbours, misses the target")
+                   f"5 Hz beacons, the flight log: see 3c)")
+            if idle["cpu_core_share"] >= 0.03:
+                msg += ", so the baseline, not the neighbours, misses the target"
+            else:
+                msg += f", under the target: the {n10['cpu_core_share'] - idle['cpu_core_share']:.1%} more with neighbours miss it"
+                a, b = idle.get("thread_core_share") or {}, n10.get("thread_core_share") or {}
+                if a and b:
+                    msg += " (by thread, against the idle phase: " + ", ".join(
+                        f"{k} {b.get(k, 0.0) - a.get(k, 0.0):+.1%}" for k in b) + ")"
             if t10:
                 msg += (f"; the per-tick work at 10 neighbours is {t10['median_us']:.0f} us "
                         f"({t10['tick_share']:.2%} of a core at 10 Hz), {t10['parts_share']['record']:.0%} of it the "
