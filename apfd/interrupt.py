@@ -6,10 +6,11 @@ processes) it does in its own ``finally`` blocks, before this."""
 from __future__ import annotations
 
 import functools
+import signal
 import sys
 from typing import Callable, TypeVar
 
-__all__ = ["interruptible", "EXIT_INTERRUPTED"]
+__all__ = ["interruptible", "sigterm_as_interrupt", "EXIT_INTERRUPTED"]
 
 EXIT_INTERRUPTED = 130  # what a shell reports for a command ended by Ctrl-C
 
@@ -28,3 +29,13 @@ def interruptible(prog: str) -> Callable[[Main], Main]:
                 return EXIT_INTERRUPTED
         return run  # type: ignore[return-value]
     return wrap
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def sigterm_as_interrupt() -> None:
+    """SIGTERM (a service manager's or a test's stop) unwinds as Ctrl-C does, through every
+    ``finally`` on the way out (the main thread only: handlers can be set there alone)."""
+    signal.signal(signal.SIGTERM, _raise_interrupt)

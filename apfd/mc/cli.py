@@ -33,7 +33,7 @@ from typing import Any, Iterable, Iterator, Sequence
 
 from apfd.config import ConfigError
 from apfd.core.presets import PRESETS
-from apfd.interrupt import interruptible
+from apfd.interrupt import interruptible, sigterm_as_interrupt
 from apfd.mc import model as model_mod, stats
 from apfd.mc.runner import BATCH_ENGINE_TASK, DEFAULT_PRESETS, OFF, run_batch
 from apfd.mc import store
@@ -220,10 +220,6 @@ class _Dask:
 
 # --------------------------------------------------------------------------------------
 
-def _terminate(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
 @contextlib.contextmanager
 def _ignoring(*signals: signal.Signals) -> Iterator[None]:
     """These signals ignored meanwhile (handlers can be set in the main thread only)."""
@@ -240,7 +236,7 @@ def _ignoring(*signals: signal.Signals) -> Iterator[None]:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)  # a service manager's stop: the same clean stop as Ctrl-C
+        sigterm_as_interrupt()  # a service manager's stop: the same clean stop as Ctrl-C
     try:
         return _main(args)
     except (ConfigError, BadInput) as exc:

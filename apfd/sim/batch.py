@@ -251,6 +251,17 @@ def _no_closing(c0, c1, un, ue, away, need, v_max) -> tuple[np.ndarray, np.ndarr
     return cn, ce
 
 
+def _on_somewhere(x) -> bool:
+    """A feature's parameter is above 0 for some pair: always where it varies (an array),
+    else its one value (a uniform row is read as a scalar, see :meth:`Params.take`)."""
+    return isinstance(x, np.ndarray) or x > 0.0
+
+
+def _where_on(mask: np.ndarray, x) -> np.ndarray:
+    """``mask`` where the feature's parameter ``x`` is above 0 (given :func:`_on_somewhere`)."""
+    return mask & (x > 0.0) if isinstance(x, np.ndarray) else mask
+
+
 def _pmax0(x: np.ndarray) -> np.ndarray:
     """Python's ``max(0.0, x)``."""
     return np.where(x > 0.0, x, 0.0)
@@ -447,10 +458,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     o = nb.owner
     Q = P.take(o)  # the owner's parameters, per pair
     vert_m = Q["vertical_margin_m"]
-    if isinstance(vert_m, np.ndarray) or vert_m > 0.0:
-        vertical = (vert_m > 0.0) & (np.abs(nb.down_m - od[o]) > vert_m)
-    else:
-        vertical = np.zeros(len(o), dtype=bool)
+    vertical = (vert_m > 0.0) & (np.abs(nb.down_m - od[o]) > vert_m) if _on_somewhere(vert_m) else None
     # apf.target_occupant / _wait (safe, feature 8): wait at a distance from the nearest
     # neighbour with priority that holds the target
     yield_r = A["yield_radius_m"]
@@ -467,7 +475,9 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
         dg = hypot(off_n, off_e)
         leaving = np.where(dg > COINCIDENT_M, (off_n * nb.vn[pk] + off_e * nb.ve[pk]) / dg, 0.0)
         prio = (nb.kind[pk] != 0) | (nb.sender_id[pk] < own_id[op])
-        occ = prio & ~vertical[pk] & (dg < _at(yield_r, op)) & (leaving < apf.LEAVING_M_S)
+        occ = prio & (dg < _at(yield_r, op)) & (leaving < apf.LEAVING_M_S)
+        if vertical is not None:
+            occ &= ~vertical[pk]
         if occ.any():  # per vehicle the nearest occupant (the first of equal gaps, as the scalar loop)
             k = pk[occ]
             away_n = on[o[k]] - nb.north_m[k]
@@ -492,7 +502,7 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     now_all = t_s[o]
     nvn, nve = nb.vn, nb.ve
     predict = Q["predict"]
-    if isinstance(predict, np.ndarray) or predict:
+    if _on_somewhere(predict):
         lead = np.minimum(nb.age_s, Q["max_predict_s"])
         lead = _pmax0(lead)
     if isinstance(predict, np.ndarray):
@@ -525,13 +535,11 @@ def _step_batch(t_s, own, own_id, progress, plan, P, last_t_s, last_cmd_n, last_
     reach = np.abs(ttr) * np.maximum(r, np.abs(dot / dq))
     reach = np.maximum(reach, min_r)
     open_ = ~((dq - margin) - reach > 1e-9 * (dq + reach + (np.abs(margin) + 1.0)))
-    if isinstance(hold_s_all, np.ndarray) or hold_s_all > 0.0:  # a uniform row: the flag is that scalar
-        held = now_all - nb.gated_at < hold_s_all
-        open_ |= held & (hold_s_all > 0.0) if isinstance(hold_s_all, np.ndarray) else held
-    if isinstance(caution_r, np.ndarray) or caution_r > 0.0:
-        stale = nb.age_s > Q["stale_after_s"]
-        open_ |= stale & (caution_r > 0.0) if isinstance(caution_r, np.ndarray) else stale
-    if isinstance(vert_m, np.ndarray) or vert_m > 0.0:
+    if _on_somewhere(hold_s_all):  # gate hold
+        open_ |= _where_on(now_all - nb.gated_at < hold_s_all, hold_s_all)
+    if _on_somewhere(caution_r):  # stale caution
+        open_ |= _where_on(nb.age_s > Q["stale_after_s"], caution_r)
+    if vertical is not None:
         open_ &= ~vertical
     po = open_.nonzero()[0]
     has_side, side, since, gated0 = nb.has_side, nb.side, nb.side_since, nb.gated_at
@@ -1131,8 +1139,8 @@ def _in_flight(pending: dict[int, list[tuple[np.ndarray, bool]]], F: _Fleet, gro
         return {}
     D = np.concatenate(parts, axis=1)
     g = F.group.take(D[1])
-    D = D.compress(groups.take(g), axis=1)
-    g = F.group.take(D[1])
+    keep = groups.take(g)
+    D, g = D.compress(keep, axis=1), g.compress(keep)
     return {int(h): D.compress(g == h, axis=1).T for h in np.unique(g)}
 
 
@@ -1157,7 +1165,7 @@ def _handed_over(F: _Fleet, scen: Scenario, g: int, due: np.ndarray | None
         v = by_index[sender]
         n, e, d, vn, ve, vd, speed = F.bcn[sender * F.ring + seq % F.ring].tolist()
         t = (first_send[sender - first] + (seq - 1) * fast.BCN_STEPS) / fast.PHYSICS_HZ
-        return fast.SimBeacon(v.id, v.epoch, seq, int(round(t * 1e6)) + v.clock_us, n, e, d, vn, ve, vd, speed)
+        return fast.SimBeacon(v.id, v.epoch, seq, v.timestamp_us(t), n, e, d, vn, ve, vd, speed)
 
     for x, v in by_index.items():
         v.state = dataclasses.replace(

@@ -319,6 +319,10 @@ class _Vehicle:
         self.bcn_phase = rng.randrange(BCN_STEPS)
         self.samples: list[tuple] = []
 
+    def timestamp_us(self, t_s: float) -> int:
+        """The beacon timestamp of a beacon sent at simulated ``t_s``: this daemon's clock."""
+        return int(round(t_s * 1e6)) + self.clock_us
+
     def sample_telemetry(self) -> None:
         r = model.gps_reading(self.state, self.gps)
         self.own = OwnState(r.north_m, r.east_m, r.down_m, r.vn_m_s, r.ve_m_s, r.vd_m_s)
@@ -479,7 +483,7 @@ def fly(scenario: Scenario, seed: int, vehicles: list[_Vehicle], cut_on: bool, d
     def send_beacon(s: _Vehicle, k: int, t: float) -> None:
         own = s.own
         s.seq += 1
-        b = SimBeacon(s.id, s.epoch, s.seq, int(round(t * 1e6)) + s.clock_us, own.north_m, own.east_m,
+        b = SimBeacon(s.id, s.epoch, s.seq, s.timestamp_us(t), own.north_m, own.east_m,
                       own.down_m, own.vn_m_s, own.ve_m_s, own.vd_m_s, s.own_speed)
         counters["beacons_sent"] += 1
         sn, se = s.state.north_m, s.state.east_m
