@@ -105,6 +105,16 @@ def test_daemon_part_flies_a_daemon_and_reads_its_log(tmp_path: Path) -> None:
     for p in phases.values():
         assert p["lateness"]["ticks"] > 0 and p["states"] == ["avoiding"]
         assert 0 < p["cpu_core_share"] < 2 and p["rss_mib"] > 1
+    # Two windows a phase in the quick run (one for the flood): the phase's CPU is their median,
+    # the thread shares those of one of them, and the report gives their range.
+    for name in ("idle", "n10"):
+        ws = [w["cpu_core_share"] for w in phases[name]["windows"]]
+        assert len(ws) == 2 and all(0 < x < 2 for x in ws)
+        assert phases[name]["cpu_core_share"] == pytest.approx((ws[0] + ws[1]) / 2)
+        assert sum(phases[name]["thread_core_share"].values()) == pytest.approx(
+            min(ws, key=lambda x: abs(x - phases[name]["cpu_core_share"])), abs=0.02)
+        assert f"({min(ws):.1%}-{max(ws):.1%})" in md
+    assert len(phases["n10+flood"]["windows"]) == 1
     # The flood reached the daemon as bad tags, and no spoofed packet was ever accepted.
     fl = d["flood"]
     assert 0 < fl["received_by_daemon"] <= fl["sent"]

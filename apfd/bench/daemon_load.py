@@ -1,14 +1,15 @@
 """A real daemon under load: one ``apfd`` against one fake autopilot, flying a long leg,
 while simulated neighbours beacon at it and, last, a spoofed flood arrives.
 
-Phases, one after the other in one flight (each measured over a window after a warm-up):
-``idle`` (no neighbours), ``n10``, ``n100`` (authenticated vehicles at 5 Hz, sent by
-:mod:`apfd.bench.traffic`), ``n100+flood`` (the same plus spoofed packets at
-``flood_rate``). Per window: tick lateness from the daemon's own flight log (every tick
-record carries ``lateness_s``, measured on the monotonic clock, which this process shares),
-the daemon's CPU (utime + stime from /proc over the window, as a share of one core) and its
-resident memory (VmRSS at the end of the window, VmHWM the peak so far). The daemon's stop
-record gives its receive counters, from which the flood's kernel drops follow.
+Phases, one after the other in one flight, each measured over ``rounds`` back-to-back
+windows after a warm-up: ``idle`` (no neighbours), ``n10``, ``n100`` (authenticated vehicles
+at 5 Hz, sent by :mod:`apfd.bench.traffic`), ``n100+flood`` (the same plus spoofed packets at
+``flood_rate``, one window). Per phase: tick lateness from the daemon's own flight log (every
+tick record carries ``lateness_s``, measured on the monotonic clock, which this process
+shares; pooled over the windows), the daemon's CPU (utime + stime from /proc over each
+window, as a share of one core; the phase's figure is the median window's) and its resident
+memory (VmRSS at the end of the phase, VmHWM the peak so far). The daemon's stop record gives
+its receive counters, from which the flood's kernel drops follow.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import os
 import secrets
 import selectors
 import signal
+import statistics
 import subprocess
 import sys
 import time
@@ -79,37 +81,61 @@ def _start_fakeap(mav_port: int, log_path: Path, profile_to: Path | None = None)
     return proc, json.loads(line)
 
 
-def _window(pid: int, seconds: float, others: dict[str, int] | None = None) -> dict:
-    """Measure ``pid`` over ``seconds`` (and the machine's stalls beside it)."""
-    monitor = subprocess.Popen([sys.executable, "-m", "apfd.bench.traffic", "stalls", "--duration-s", str(seconds)],
-                               stdout=subprocess.PIPE, env=_env())
+def _window(pid: int, seconds: float, others: dict[str, int] | None = None, rounds: int = 1) -> dict:
+    """Measure ``pid`` over ``rounds`` back-to-back windows of ``seconds`` (and the machine's
+    stalls beside them, one monitor for the whole).
+
+    The phase's CPU is the median window's: on this kind of VM the same daemon's CPU over one
+    30 s window varies from run to run by more than the 3 % target's margin (2.3-3.6 % at 10
+    neighbours in four runs of one commit, 2026-12-20), so one window is a poor estimate; every
+    window's figure is kept (``windows``) and reported.
+    Thread shares and wake-ups are the median window's too, so they add up to its CPU.
+    """
+    monitor = subprocess.Popen([sys.executable, "-m", "apfd.bench.traffic", "stalls", "--duration-s",
+                                str(seconds * rounds)], stdout=subprocess.PIPE, env=_env())
     others = others or {}
-    c0, w0, m0 = procstat.cpu_s(pid), time.monotonic(), procstat.machine_busy_s()[0]
-    th0 = procstat.thread_cpu_s(pid)
-    wk0 = procstat.thread_wakeups(pid)
-    o0 = {k: procstat.cpu_s(p) for k, p in others.items()}
-    time.sleep(seconds)
-    c1, w1, m1 = procstat.cpu_s(pid), time.monotonic(), procstat.machine_busy_s()[0]
-    th1 = procstat.thread_cpu_s(pid)
-    wk1 = procstat.thread_wakeups(pid)
-    o1 = {k: procstat.cpu_s(p) for k, p in others.items()}
+
+    def reading() -> dict:
+        return {"t": time.monotonic(), "cpu": procstat.cpu_s(pid), "machine": procstat.machine_busy_s()[0],
+                "threads": procstat.thread_cpu_s(pid), "wakeups": procstat.thread_wakeups(pid),
+                "others": {k: procstat.cpu_s(p) for k, p in others.items()}}
+
+    marks = [reading()]
+    for _ in range(rounds):
+        time.sleep(seconds)
+        marks.append(reading())
+    windows = [_between(a, b) for a, b in zip(marks, marks[1:])]
+    shares = [w["cpu_core_share"] for w in windows if w["cpu_core_share"] is not None]
+    median = statistics.median(shares) if shares else None
+    typical = min(windows, key=lambda w: abs(w["cpu_core_share"] - median)) if shares else windows[0]
     mem = procstat.memory_kib(pid)
-    cpu = (c1 - c0) / (w1 - w0) if c0 is not None and c1 is not None else None
-    other_cpu = {f"{k}_cpu_core_share": (o1[k] - o0[k]) / (w1 - w0) for k in others
-                 if o0.get(k) is not None and o1.get(k) is not None}
-    threads = {k: (th1[k] - th0.get(k, 0.0)) / (w1 - w0) for k in th1}
+    first, last = marks[0], marks[-1]
+    return {"t0": first["t"], "t1": last["t"], **typical, "cpu_core_share": median, "windows": windows,
+            "machine_busy_cores": (last["machine"] - first["machine"]) / (last["t"] - first["t"]),
+            "rss_mib": mem.get("VmRSS", 0) / 1024, "peak_rss_mib": mem.get("VmHWM", 0) / 1024,
+            "threads": mem.get("Threads"), "stalls": _summary(monitor, 15.0)}
+
+
+def _between(a: dict, b: dict) -> dict:
+    """One window's figures from the readings at its two ends."""
+    dt = b["t"] - a["t"]
+    cpu = (b["cpu"] - a["cpu"]) / dt if a["cpu"] is not None and b["cpu"] is not None else None
+    other_cpu = {f"{k}_cpu_core_share": (b["others"][k] - a["others"][k]) / dt for k in b["others"]
+                 if a["others"].get(k) is not None and b["others"].get(k) is not None}
+    threads = {k: (b["threads"][k] - a["threads"].get(k, 0.0)) / dt for k in b["threads"]}
     threads = dict(sorted(((k, v) for k, v in threads.items() if v > 0), key=lambda kv: -kv[1]))
-    wakeups = (wk1 - wk0) / (w1 - w0) if wk0 is not None and wk1 is not None else None
-    return {"t0": w0, "t1": w1, "cpu_core_share": cpu, "thread_core_share": threads, "loop_wakeups_per_s": wakeups,
-            "rss_mib": mem.get("VmRSS", 0) / 1024,
-            "peak_rss_mib": mem.get("VmHWM", 0) / 1024, "threads": mem.get("Threads"),
-            "machine_busy_cores": (m1 - m0) / (w1 - w0), **other_cpu, "stalls": _summary(monitor, 15.0)}
+    wakeups = (b["wakeups"] - a["wakeups"]) / dt if a["wakeups"] is not None and b["wakeups"] is not None else None
+    return {"cpu_core_share": cpu, "thread_core_share": threads, "loop_wakeups_per_s": wakeups,
+            "window_machine_busy_cores": (b["machine"] - a["machine"]) / dt, **other_cpu}
 
 
 def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s: float = 20.0,
         flood_rate: float = 20_000.0, counts: tuple[int, ...] = (0, 10, 100), preset: str = "safe",
-        progress: Callable[[str], None] = lambda s: None, profile_to: Path | None = None) -> dict:
+        rounds: int = 1, progress: Callable[[str], None] = lambda s: None, profile_to: Path | None = None) -> dict:
     """Fly one daemon through the phases; returns per-phase lateness, CPU and memory.
+
+    ``rounds``: windows per phase, back to back (the phase's CPU is the median window's,
+    see :func:`_window`; its lateness pools the ticks of them all).
 
     ``profile_to``: run the daemon under cProfile (its loop thread), stats written there at exit
     (the profiler's own cost inflates every CPU figure of such a run)."""
@@ -152,7 +178,7 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
                 raise RuntimeError(f"daemon not flying after 90 s (states {tail.states}); see {out_dir}")
             time.sleep(0.2)
             tail.poll()
-        progress(f"  daemon flying (pid {daemon.pid}); phases of {window_s:g} s")
+        progress(f"  daemon flying (pid {daemon.pid}); phases of {rounds} x {window_s:g} s")
         from apfd.sim.control import FakeApControl
 
         ctl = FakeApControl(int(ready["control_port"]))
@@ -165,11 +191,14 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
                 epoch += 1
                 north = float(ctl.truth().get("north_m", 0.0))
                 traffic.append((f"n{count}", _spawn_neighbors(beacon_port, key_file, count, epoch, north,
-                                                warmup_s + window_s + flood_s + 30.0, out_dir)))
+                                                warmup_s + window_s * rounds + flood_s + 30.0, out_dir)))
             time.sleep(warmup_s)
-            w = _window(daemon.pid, window_s, {"fakeap": ap.pid})
+            w = _window(daemon.pid, window_s, {"fakeap": ap.pid}, rounds)
             phases.append({"phase": f"n{count}" if count else "idle", "neighbors": count, **w})
-            progress(f"  {phases[-1]['phase']}: daemon {w['cpu_core_share']:.1%} of a core, {w['rss_mib']:.0f} MiB")
+            spread = "" if rounds == 1 else " (windows " + ", ".join(
+                f"{x['cpu_core_share']:.1%}" for x in w["windows"]) + ")"
+            progress(f"  {phases[-1]['phase']}: daemon {w['cpu_core_share']:.1%} of a core{spread}, "
+                     f"{w['rss_mib']:.0f} MiB")
         # The flood, on top of the last phase's neighbours.
         flooder = subprocess.Popen([sys.executable, "-m", "apfd.bench.traffic", "flood", "--port", str(beacon_port),
                                     "--rate", str(flood_rate), "--duration-s", str(flood_s)],
@@ -204,7 +233,7 @@ def run(out_dir: Path, *, window_s: float = 30.0, warmup_s: float = 4.0, flood_s
     flood_rx = sum(v for k, v in counters.items() if k.startswith("rx_") and k.endswith("bad_tag"))
     flood_sent = flood_out.get("sent", 0)
     return {
-        "preset": preset, "window_s": window_s, "flood_s": flood_s, "flood_rate_target": flood_rate,
+        "preset": preset, "window_s": window_s, "rounds": rounds, "flood_s": flood_s, "flood_rate_target": flood_rate,
         "phases": phases, "flood": {**flood_out, "received_by_daemon": flood_rx,
                                     "dropped_by_kernel": max(0, flood_sent - flood_rx)},
         "senders": senders, "daemon_exit_code": exit_code, "daemon_counters": counters,

@@ -137,8 +137,8 @@ def targets(parts: dict[str, Any]) -> list[dict]:
                     lat.get("p99_share", 1.0) < 0.05 if lat.get("ticks") else None)
         ph = next((p for p in d["phases"] if p["phase"] == "n10"), None)
         if ph:
-            add("(4) daemon CPU, 10 neighbours", "< 3 % of one core", f"{ph['cpu_core_share']:.1%}",
-                ph["cpu_core_share"] < 0.03)
+            add("(4) daemon CPU, 10 neighbours", "< 3 % of one core",
+                f"{ph['cpu_core_share']:.1%}{_windows(ph, d.get('window_s'))}", ph["cpu_core_share"] < 0.03)
             add("(4) daemon memory, 10 neighbours", "< 60 MB resident", f"{ph['rss_mib'] * 1.048576:.0f} MB",
                 ph["rss_mib"] * 1.048576 < 60)
     f = parts.get("fast")
@@ -169,6 +169,20 @@ def targets(parts: dict[str, Any]) -> list[dict]:
 
 
 # --- the printed table -----------------------------------------------------------------------
+
+def _window_range(ph: dict) -> str:
+    """' (lo-hi)' of a phase's window CPU figures, when it had more than one window."""
+    ws = [w["cpu_core_share"] for w in ph.get("windows", []) if w.get("cpu_core_share") is not None]
+    return f" ({min(ws):.1%}-{max(ws):.1%})" if len(ws) > 1 else ""
+
+
+def _windows(ph: dict, window_s: float | None) -> str:
+    """' (median of N windows of W s: lo-hi)' for a target's cell."""
+    ws = [w["cpu_core_share"] for w in ph.get("windows", []) if w.get("cpu_core_share") is not None]
+    if len(ws) < 2:
+        return ""
+    return f" (median of {len(ws)} windows of {window_s:g} s: {min(ws):.1%}-{max(ws):.1%})"
+
 
 def _pct(x: float | None, nd: int = 1) -> str:
     return "-" if x is None else f"{x * 100:.{nd}f} %"
@@ -224,7 +238,8 @@ def tables(parts: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]
             rows.append([ph["phase"], str(ph["neighbors_seen"]), f"{lat.get('ticks', 0)}/{ph['ticks_expected']}",
                          _pct(lat.get("p50_share")), _pct(lat.get("p99_share")), _pct(lat.get("max_share")),
                          _pct(att.get("own", {}).get("p99_share")), str(att.get("machine_late_ticks", "-")),
-                         _phase(ph.get("late_in_stall_phase")), _stalls(st), _pct(ph["cpu_core_share"]), f"{ph['rss_mib']:.1f}",
+                         _phase(ph.get("late_in_stall_phase")), _stalls(st),
+                         _pct(ph["cpu_core_share"]) + _window_range(ph), f"{ph['rss_mib']:.1f}",
                          f"{ph.get('machine_busy_cores', 0):.2f}"])
         out.append(("3-4. Daemon under load (lateness as share of the 100 ms period)",
                     ["phase", "neighbours seen", "ticks", "p50", "p99", "max", "p99 w/o machine stalls",
@@ -428,8 +443,11 @@ NOTES: dict[str, list[str]] = {
             "authenticated. Neighbours are a separate process sending 5 Hz beacons per simulated",
             "vehicle (a loose swarm 50-600 m around a centre flying north with the daemon) to",
             "127.255.255.255. Lateness comes from the daemon's own flight log (tick records); CPU is",
-            "utime+stime of the daemon process (all its threads, MAVSDK's included) over the window",
-            "from /proc; RSS is VmRSS at the end of the window. The flood phase adds spoofed packets",
+            "utime+stime of the daemon process (all its threads, MAVSDK's included) from /proc, over",
+            "each of the phase's back-to-back windows: the figure is the median window's, the range",
+            "of all its windows beside it (the same daemon's CPU over one window varies on this VM,",
+            "from run to run, by more than the target's margin); 3c shows the median window. RSS is VmRSS",
+            "at the end of the phase. The flood phase (one window) adds spoofed packets",
             "(see 3b) on top of the 100 neighbours. A stall monitor runs beside the daemon in its own",
             "process (sleeping 2 ms at a time, recording every wake-up more than 6 ms late): 'machine",
             "stalls' are the moments it was not run, 'ticks late by stalls' the daemon's late ticks",
