@@ -508,18 +508,20 @@ class Daemon:
         return float(self.params.gps_margin_m) if self.params.gps_margin_m > 0 else 5.0
 
     # --- the control tick ------------------------------------------------------------------
-    def _neighbors(self, now_s: float) -> tuple[NeighborState, ...]:
-        """Every known vehicle in our NED frame (:func:`apfd.core.neighborhood.assemble`)."""
+    def _neighbors(self, now_s: float) -> tuple[tuple[NeighborState, ...], tuple[tuple[Beacon, float], ...]]:
+        """Every known vehicle in our NED frame (:func:`apfd.core.neighborhood.assemble`), and
+        the table's snapshot (beacon, age) they came from."""
         expired = self.table.expire_entries(now_s)
         for b, rx_s in self.silent.update(expired, self.table, now_s):
             self.counters["neighbors_silent"] += 1
             log.warning("neighbor_silent", sender_id=b.sender_id, age_s=round(now_s - rx_s, 2))
             self.flight_log.write("neighbor_silent", {"t_s": now_s, "id": b.sender_id, "age_s": now_s - rx_s})
         adsb = self.vehicle.telemetry.adsb
-        neighbors, stale = assemble(self.table.snapshot(now_s), self.silent, adsb, self.origin, now_s)
+        snap = self.table.snapshot(now_s)
+        neighbors, stale = assemble(snap, self.silent, adsb, self.origin, now_s)
         for icao in stale:
             del adsb[icao]
-        return neighbors
+        return neighbors, snap
 
     def _own(self) -> OwnState:
         tel = self.vehicle.telemetry
@@ -556,13 +558,15 @@ class Daemon:
         tel = self.vehicle.telemetry
         if tel.position_age_s(now_s) > self.cfg.safety.telemetry_timeout_s or not math.isfinite(tel.lat_deg):
             return  # no fresh own position: no tick (the observer handles link and GPS loss)
-        neighbors = self._neighbors(now_s) if self.cfg.apf.avoid else ()
+        if self.cfg.apf.avoid:
+            neighbors, beacons = self._neighbors(now_s)
+        else:
+            neighbors, beacons = (), self.table.snapshot(now_s)
         inp = tick.TickInput(now_s, self._own(), neighbors, self.progress, self.memory)
         # Read with the tick's inputs: telemetry arriving during the await below is the next tick's.
         mode, geo = tel.flight_mode, [tel.lat_deg, tel.lon_deg, tel.abs_alt_m]
         out = tick.step(inp, self.plan, self.params, self.cfg.vehicle.id)
-        self.gcs.tick(now_s, inp.own, neighbors, out.diagnostics,
-                      self.table.snapshot(now_s) if self.cfg.gcs.adsb_out else ())
+        self.gcs.tick(now_s, inp.own, neighbors, out.diagnostics, beacons if self.cfg.gcs.adsb_out else ())
         sent = False
         if self.state in COMMANDING and not (self.shadow or self.passive):
             try:
