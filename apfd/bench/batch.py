@@ -220,7 +220,8 @@ def bounds(p: dict[str, Any]) -> list[str]:
     for r in p["swarm"]:
         want = SWARM_TARGETS.get(r["vehicles"])
         if want and r["real_time_factor_cpu"] >= want > r["real_time_factor"]:
-            out.append(f"(5b) {r['vehicles']} vehicles: met on CPU time ({r['real_time_factor_cpu']:.1f}x) but not on "
-                       f"the wall clock ({r['real_time_factor']:.1f}x): this process got "
-                       f"{r['cpu_time_s'] / r['wall_time_s']:.0%} of a core on the shared machine.")
+            # Two decimals: both figures sit on either side of the target, which one would round away.
+            out.append(f"(5b) {r['vehicles']} vehicles: met on CPU time ({r['real_time_factor_cpu']:.2f}x) but not on "
+                       f"the wall clock ({r['real_time_factor']:.2f}x): this process got "
+                       f"{r['cpu_time_s'] / r['wall_time_s']:.1%} of a core on the shared machine.")
     return out
