@@ -105,9 +105,9 @@ def _window(pid: int, seconds: float, others: dict[str, int] | None = None, roun
         time.sleep(seconds)
         marks.append(reading())
     windows = [_between(a, b) for a, b in zip(marks, marks[1:])]
-    shares = [w["cpu_core_share"] for w in windows if w["cpu_core_share"] is not None]
-    median = statistics.median(shares) if shares else None
-    typical = min(windows, key=lambda w: abs(w["cpu_core_share"] - median)) if shares else windows[0]
+    measured = [w for w in windows if w["cpu_core_share"] is not None]
+    median = statistics.median(w["cpu_core_share"] for w in measured) if measured else None
+    typical = min(measured, key=lambda w: abs(w["cpu_core_share"] - median)) if measured else windows[0]
     mem = procstat.memory_kib(pid)
     first, last = marks[0], marks[-1]
     return {"t0": first["t"], "t1": last["t"], **typical, "cpu_core_share": median, "windows": windows,

@@ -138,7 +138,7 @@ def targets(parts: dict[str, Any]) -> list[dict]:
         ph = next((p for p in d["phases"] if p["phase"] == "n10"), None)
         if ph:
             add("(4) daemon CPU, 10 neighbours", "< 3 % of one core",
-                f"{ph['cpu_core_share']:.1%}{_windows(ph, d.get('window_s'))}", ph["cpu_core_share"] < 0.03)
+                f"{ph['cpu_core_share']:.1%}{_window_range(ph, d.get('window_s'))}", ph["cpu_core_share"] < 0.03)
             add("(4) daemon memory, 10 neighbours", "< 60 MB resident", f"{ph['rss_mib'] * 1.048576:.0f} MB",
                 ph["rss_mib"] * 1.048576 < 60)
     f = parts.get("fast")
@@ -170,18 +170,14 @@ def targets(parts: dict[str, Any]) -> list[dict]:
 
 # --- the printed table -----------------------------------------------------------------------
 
-def _window_range(ph: dict) -> str:
-    """' (lo-hi)' of a phase's window CPU figures, when it had more than one window."""
-    ws = [w["cpu_core_share"] for w in ph.get("windows", []) if w.get("cpu_core_share") is not None]
-    return f" ({min(ws):.1%}-{max(ws):.1%})" if len(ws) > 1 else ""
-
-
-def _windows(ph: dict, window_s: float | None) -> str:
-    """' (median of N windows of W s: lo-hi)' for a target's cell."""
+def _window_range(ph: dict, window_s: float | None = None) -> str:
+    """A phase's window CPU figures when it had several: ' (lo-hi)', or with ``window_s``
+    (a target's cell) ' (median of N windows of W s: lo-hi)'."""
     ws = [w["cpu_core_share"] for w in ph.get("windows", []) if w.get("cpu_core_share") is not None]
     if len(ws) < 2:
         return ""
-    return f" (median of {len(ws)} windows of {window_s:g} s: {min(ws):.1%}-{max(ws):.1%})"
+    spread = f"{min(ws):.1%}-{max(ws):.1%}"
+    return f" (median of {len(ws)} windows of {window_s:g} s: {spread})" if window_s else f" ({spread})"
 
 
 def _pct(x: float | None, nd: int = 1) -> str:
