@@ -27,7 +27,44 @@ def test_interruptible_says_one_line_and_returns_130(capsys):
 
     assert main([]) == EXIT_INTERRUPTED == 130
     assert capsys.readouterr().err == "prog: interrupted\n"
-    assert interruptible("prog")(lambda: 7)() == 7
+    assert interruptible("prog")(lambda argv: 7)([]) == 7
+    # Called with an argv (a test, in pytest's process): Ctrl-C is still Ctrl-C afterwards.
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+# A program whose exit takes a while after main() returned (as apfd-mc's Dask teardown does).
+SLOW_EXIT = '''
+import atexit, signal, sys, time
+from apfd.interrupt import interruptible
+
+@interruptible("prog")
+def main(argv=None):
+    atexit.register(time.sleep, 3.0)
+    print("done", flush=True)
+    return 0
+
+sys.exit(main())
+'''
+
+
+def test_a_ctrl_c_while_a_program_exits_changes_nothing():
+    """Its work done and its status decided, a program's Ctrl-C during the interpreter's exit
+    is ignored: no KeyboardInterrupt from the exit's own code, no death by SIGINT (-2)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as from a terminal
+    try:
+        proc = children.popen([sys.executable, "-c", SLOW_EXIT], cwd=REPO, start_new_session=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    try:
+        assert proc.stdout.readline() == "done\n"  # main() has returned: the exit has begun
+        time.sleep(0.5)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+        assert proc.returncode == 0, (proc.returncode, err)
+        assert "KeyboardInterrupt" not in err and "interrupted" not in err, err
+    finally:
+        _kill_group(proc)
 
 
 COMMANDS = {  # prog -> argv (long enough that the Ctrl-C comes in the middle)
