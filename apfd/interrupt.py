@@ -7,15 +7,21 @@ Once a program's ``main`` has returned, its status is decided: a Ctrl-C during t
 interpreter's exit that follows (thread and Dask teardown, then module cleanup, after which
 Python's own SIGINT handler is gone) would end the process by the signal, status -2 and no
 message, with its work complete (apfd-mc, a Ctrl-C 0-0.2 s after its summary: 16 of 25 such
-Ctrl-Cs). So a program's run ignores Ctrl-C from then on; SIGTERM and SIGKILL still stop it."""
+Ctrl-Cs). So a program's run ignores Ctrl-C from then on; SIGTERM and SIGKILL still stop it.
+
+A Ctrl-C that lands while a finaliser runs (``__del__``, a weakref callback: matplotlib's
+transforms have many, and the collector runs them anywhere) raises inside it, where Python
+swallows it ("Exception ignored in ..."), and the command ran on to the end (tools/paper,
+once in 25 runs of the Ctrl-C test). A program's run delivers such a Ctrl-C again, outside."""
 
 from __future__ import annotations
 
+import _thread
 import functools
 import signal
 import sys
 import threading
-from typing import Callable, TypeVar
+from typing import Any, Callable, TypeVar
 
 __all__ = ["interruptible", "sigterm_as_interrupt", "EXIT_INTERRUPTED"]
 
@@ -29,18 +35,38 @@ def interruptible(prog: str) -> Callable[[Main], Main]:
     def wrap(main: Main) -> Main:
         @functools.wraps(main)
         def run(*args: object, **kwargs: object) -> int:
+            # main() without arguments is a program's run (console script, python -m); with an
+            # argv it is a caller's (a test: pytest's process keeps its own hooks and Ctrl-C).
+            program = not args and not kwargs and threading.current_thread() is threading.main_thread()
+            if program:
+                sys.unraisablehook = _redeliver_interrupts(sys.unraisablehook)
             try:
                 return main(*args, **kwargs)
             except KeyboardInterrupt:
                 print(f"{prog}: interrupted", file=sys.stderr)
                 return EXIT_INTERRUPTED
             finally:
-                # main() without arguments is a program's run (console script, python -m);
-                # with an argv it is a caller's (a test in pytest's process keeps its Ctrl-C).
-                if not args and not kwargs and threading.current_thread() is threading.main_thread():
+                if program:
                     signal.signal(signal.SIGINT, signal.SIG_IGN)
         return run  # type: ignore[return-value]
     return wrap
+
+
+REDELIVER_S = 0.01  # a swallowed Ctrl-C comes again this much later: out of the finaliser
+
+
+def _redeliver_interrupts(previous: Callable[[Any], object]) -> Callable[[Any], None]:
+    """An unraisable-exception hook: a KeyboardInterrupt a finaliser swallowed is delivered to
+    the main thread again, as a fresh SIGINT, from a timer thread (made here, in the hook, it
+    would be raised in the hook and swallowed again); the rest goes to ``previous``. If that
+    one lands in a finaliser too, the hook sends it once more."""
+    def hook(unraisable: Any) -> None:
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            # interrupt_main does nothing once SIGINT is ignored (main() has returned).
+            threading.Timer(REDELIVER_S, _thread.interrupt_main).start()
+        else:
+            previous(unraisable)
+    return hook
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:

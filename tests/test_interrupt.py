@@ -67,6 +67,39 @@ def test_a_ctrl_c_while_a_program_exits_changes_nothing():
         _kill_group(proc)
 
 
+# A program whose Ctrl-C lands while a finaliser runs (as matplotlib's weakref callbacks do in
+# tools/paper): raised inside it, Python swallows it ("Exception ignored in ...").
+SWALLOWED = '''
+import signal, sys, time
+from apfd.interrupt import interruptible
+
+class Finalised:
+    def __del__(self):
+        signal.raise_signal(signal.SIGINT)  # handled at once: inside this finaliser
+
+@interruptible("prog")
+def main(argv=None):
+    Finalised()  # dropped at once, its finaliser runs here
+    for _ in range(200):  # 2 s: ample for the Ctrl-C to come again
+        time.sleep(0.01)
+    print("ran to the end")
+    return 0
+
+sys.exit(main())
+'''
+
+
+def test_a_ctrl_c_a_finaliser_swallowed_still_stops_the_program():
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as from a terminal
+    try:
+        proc = subprocess.run([sys.executable, "-c", SWALLOWED], cwd=REPO, capture_output=True, text=True,
+                              timeout=30)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert proc.returncode == EXIT_INTERRUPTED, (proc.returncode, proc.stdout, proc.stderr)
+    assert proc.stderr == "prog: interrupted\n" and "ran to the end" not in proc.stdout
+
+
 COMMANDS = {  # prog -> argv (long enough that the Ctrl-C comes in the middle)
     "apfd-sim": [sys.executable, "-m", "apfd.sim.cli", "configs/scenarios/suite/circle.yaml", "--set", "circle.n=64"],
     "paper": [sys.executable, "tools/paper", "--out", "{tmp}"],
