@@ -12,7 +12,7 @@ Ctrl-Cs). So a program's run ignores Ctrl-C from then on; SIGTERM and SIGKILL st
 A Ctrl-C that lands while a finaliser runs (``__del__``, a weakref callback: matplotlib's
 transforms have many, and the collector runs them anywhere) raises inside it, where Python
 swallows it ("Exception ignored in ..."), and the command ran on to the end (tools/paper,
-once in 25 runs of the Ctrl-C test). A program's run delivers such a Ctrl-C again, outside."""
+once in 39 runs of the Ctrl-C tests). A program's run delivers such a Ctrl-C again, outside."""
 
 from __future__ import annotations
 
