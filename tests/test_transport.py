@@ -1,11 +1,13 @@
 """Beacon transport on loopback: broadcast and multicast both reach every daemon on the machine."""
 
 import asyncio
+import socket
 
 import pytest
 from fakeap_fixtures import free_udp_port
 
 from apfd.shell.transport import BeaconTransport
+from apfd.sim.stack import PICK_PORTS
 
 
 async def _exchange(address: str, interface: str, n: int = 3) -> list[list[bytes]]:
@@ -71,3 +73,12 @@ async def test_polled_transport_reads_on_poll_with_the_kernels_arrival_times():
     finally:
         rx.close()
         tx.close()
+
+
+def test_free_udp_ports_are_distinct_bindable_and_below_the_ephemeral_range():
+    ports = [free_udp_port() for _ in range(50)]
+    assert len(set(ports)) == 50 and all(p in PICK_PORTS for p in ports)
+    low = int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
+    assert max(PICK_PORTS) < low  # no socket bound to port 0 is handed one of them
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", ports[-1]))  # free, as promised

@@ -38,8 +38,28 @@ LOOPBACK_BROADCAST = "127.255.255.255"
 TAKEOFF_ALLOWANCE_S = 40.0  # connect + EKF delay + arm + climb to 10 m, before the common start
 
 
+# Below Linux's ephemeral range (32768-60999): no socket bound to port 0 (a fake autopilot's,
+# MAVSDK's) is given one of these meanwhile, and a random pick in it rarely meets another
+# process's. bind(0) did: two test workers got the same port within 50 ms (make test, 2026-12-20).
+PICK_PORTS = range(20000, 32768)
+_handed_out: set[int] = set()
+_pick = random.SystemRandom()
+
+
 def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago (bind port 0, read it, close)."""
+    """A UDP port on 127.0.0.1 that was free a moment ago: a random one of ``PICK_PORTS`` that
+    binds, never the same twice in this process (bind port 0 if none is left)."""
+    for _ in range(200):
+        port = _pick.choice(PICK_PORTS)
+        if port in _handed_out:
+            continue
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        _handed_out.add(port)
+        return port
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
