@@ -75,9 +75,19 @@ async def test_polled_transport_reads_on_poll_with_the_kernels_arrival_times():
         tx.close()
 
 
-def test_free_udp_ports_are_distinct_bindable_and_below_the_ephemeral_range():
+def test_free_udp_ports_are_distinct_bindable_and_below_the_ephemeral_range(monkeypatch):
     ports = [free_udp_port() for _ in range(50)]
     assert len(set(ports)) == 50 and all(p in PICK_PORTS for p in ports)
+    # Two test workers pick from blocks apart; a process outside pytest-xdist above them.
+    blocks = []
+    for worker in ("gw0", "gw1", None):
+        if worker is None:
+            monkeypatch.delenv("PYTEST_XDIST_WORKER", raising=False)
+        else:
+            monkeypatch.setenv("PYTEST_XDIST_WORKER", worker)
+        blocks.append({free_udp_port() for _ in range(20)})
+    assert not (blocks[0] & blocks[1]) and not (blocks[0] & blocks[2]) and not (blocks[1] & blocks[2])
+    assert max(blocks[0]) < min(blocks[1]) and max(blocks[1]) < min(blocks[2])
     low = int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
     assert max(PICK_PORTS) < low  # no socket bound to port 0 is handed one of them
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

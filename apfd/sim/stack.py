@@ -39,18 +39,32 @@ TAKEOFF_ALLOWANCE_S = 40.0  # connect + EKF delay + arm + climb to 10 m, before 
 
 
 # Below Linux's ephemeral range (32768-60999): no socket bound to port 0 (a fake autopilot's,
-# MAVSDK's) is given one of these meanwhile, and a random pick in it rarely meets another
-# process's. bind(0) did: two test workers got the same port within 50 ms (make test, 2026-12-20).
+# MAVSDK's) is given one of these meanwhile. bind(0) was not enough: two test workers got the
+# same port within 50 ms (make test, 2026-12-20). Each pytest-xdist worker (and the processes
+# its tests start, which inherit PYTEST_XDIST_WORKER) picks from a block of its own, so two
+# workers' tests never pick the same port; other processes pick above the blocks.
 PICK_PORTS = range(20000, 32768)
+WORKER_BLOCK = 1500  # ports per test worker: gw0 20000-21499, gw1 21500-22999, ...
+WORKER_BLOCKS = 6
 _handed_out: set[int] = set()
 _pick = random.SystemRandom()
 
 
+def _pick_range() -> range:
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if worker.startswith("gw") and worker[2:].isdigit():
+        start = PICK_PORTS.start + WORKER_BLOCK * (int(worker[2:]) % WORKER_BLOCKS)
+        return range(start, start + WORKER_BLOCK)
+    return range(PICK_PORTS.start + WORKER_BLOCK * WORKER_BLOCKS, PICK_PORTS.stop)
+
+
 def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago: a random one of ``PICK_PORTS`` that
-    binds, never the same twice in this process (bind port 0 if none is left)."""
+    """A UDP port on 127.0.0.1 that was free a moment ago: a random one of this process's
+    block of ``PICK_PORTS`` that binds, never the same twice in this process (bind port 0 if
+    none is left)."""
+    ports = _pick_range()
     for _ in range(200):
-        port = _pick.choice(PICK_PORTS)
+        port = _pick.choice(ports)
         if port in _handed_out:
             continue
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
