@@ -75,5 +75,7 @@ def _raise_interrupt(signum: int, frame: object) -> None:
 
 def sigterm_as_interrupt() -> None:
     """SIGTERM (a service manager's or a test's stop) unwinds as Ctrl-C does, through every
-    ``finally`` on the way out (the main thread only: handlers can be set there alone)."""
-    signal.signal(signal.SIGTERM, _raise_interrupt)
+    ``finally`` on the way out. Handlers can be set in the main thread alone: called from
+    another (a caller's thread), it does nothing."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _raise_interrupt)

@@ -235,8 +235,7 @@ def _ignoring(*signals: signal.Signals) -> Iterator[None]:
 @interruptible("apfd-mc")
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if threading.current_thread() is threading.main_thread():
-        sigterm_as_interrupt()  # a service manager's stop: the same clean stop as Ctrl-C
+    sigterm_as_interrupt()  # a service manager's stop: the same clean stop as Ctrl-C
     try:
         return _main(args)
     except (ConfigError, BadInput) as exc:

@@ -560,8 +560,8 @@ class Daemon:
             return  # no fresh own position: no tick (the observer handles link and GPS loss)
         if self.cfg.apf.avoid:
             neighbors, beacons = self._neighbors(now_s)
-        else:
-            neighbors, beacons = (), self.table.snapshot(now_s)
+        else:  # the table is read for the ground station's traffic only
+            neighbors, beacons = (), self.table.snapshot(now_s) if self.cfg.gcs.adsb_out else ()
         inp = tick.TickInput(now_s, self._own(), neighbors, self.progress, self.memory)
         # Read with the tick's inputs: telemetry arriving during the await below is the next tick's.
         mode, geo = tel.flight_mode, [tel.lat_deg, tel.lon_deg, tel.abs_alt_m]
